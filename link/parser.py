@@ -17,8 +17,6 @@ MAVLink v1 frames (0xFE) are not part of this link and are discarded as noise.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 from fastcrc.crc16 import mcrf4xx
 
 from link.dialect import statefly as mavlink
@@ -32,53 +30,95 @@ IFLAG_SIGNED = 0x01
 MAX_FRAME_LEN = HEADER_LEN + 255 + CRC_LEN + SIGNATURE_BLOCK_LEN
 
 
-@dataclass(slots=True)
 class Frame:
-    """One accepted frame: the pymavlink message and where it was in the stream."""
+    """One accepted frame: its message type, field values and place in the stream.
 
-    message: mavlink.MAVLink_message
-    offset: int  # stream offset of the frame's 0xFD, in bytes
-    raw: bytes   # the frame exactly as received, signature included
+    Field values are unpacked when the frame is accepted; the pymavlink message object
+    (:attr:`message`) is built only when asked for, since building it costs more than
+    finding, checking and unpacking the frame together.
+    """
+
+    __slots__ = ("msgtype", "values", "offset", "raw", "_message")
+
+    def __init__(self, msgtype: type, values: tuple, offset: int, raw: bytes,
+                 message: mavlink.MAVLink_message | None = None) -> None:
+        self.msgtype = msgtype  # the generated message class
+        self.values = values    # field values in the dialect's field order
+        self.offset = offset    # stream offset of the frame's 0xFD, in bytes
+        self.raw = raw          # the frame exactly as received, signature included
+        self._message = message
+
+    def __repr__(self) -> str:
+        return f"Frame({self.name}, seq={self.seq}, offset={self.offset}, {self.fields()})"
 
     @property
     def name(self) -> str:
-        return self.message.msgname
+        return self.msgtype.msgname
 
     @property
     def msgid(self) -> int:
-        return self.message._header.msgId
+        return self.msgtype.id
 
     @property
     def seq(self) -> int:
-        return self.message._header.seq
+        return self.raw[4]
 
     @property
     def system_id(self) -> int:
-        return self.message._header.srcSystem
+        return self.raw[5]
 
     @property
     def component_id(self) -> int:
-        return self.message._header.srcComponent
+        return self.raw[6]
 
     @property
     def signed(self) -> bool:
         return bool(self.raw[2] & IFLAG_SIGNED)
 
+    @property
+    def link_id(self) -> int | None:
+        return self.raw[-13] if self.signed else None
+
     def fields(self) -> dict:
         """Field values by name, in the dialect's field order."""
-        return {name: getattr(self.message, name) for name in self.message.fieldnames}
+        return dict(zip(self.msgtype.fieldnames, self.values))
+
+    def __getitem__(self, field: str):
+        return self.values[self.msgtype.fieldnames.index(field)]
+
+    @property
+    def message(self) -> mavlink.MAVLink_message:
+        """The frame as pymavlink's message object (header, CRC, signature set)."""
+        if self._message is None:
+            self._message = _build_message(self.msgtype, self.values, self.raw)
+        return self._message
+
+
+def _build_message(cls: type, values: tuple, raw: bytes) -> mavlink.MAVLink_message:
+    message = cls(*values)
+    payload_len = raw[1]
+    crc_at = HEADER_LEN + payload_len
+    message._header = mavlink.MAVLink_header(
+        cls.id, raw[2], raw[3], payload_len, raw[4], raw[5], raw[6])
+    message._msgbuf = bytearray(raw)
+    message._payload = raw[HEADER_LEN:crc_at]
+    message._crc = raw[crc_at] | raw[crc_at + 1] << 8
+    if raw[2] & IFLAG_SIGNED:
+        message._signed = True
+        message._link_id = raw[-13]
+    return message
 
 
 class _MessageType:
     """Decoding recipe for one message id, built once from the generated class."""
 
-    __slots__ = ("cls", "crc_extra", "size", "unpack", "order", "simple")
+    __slots__ = ("cls", "crc_extra", "size", "unpack_from", "order", "simple")
 
     def __init__(self, cls: type) -> None:
         self.cls = cls
         self.crc_extra = bytes([cls.crc_extra])
         self.size = cls.unpacker.size
-        self.unpack = cls.unpacker.unpack
+        self.unpack_from = cls.unpacker.unpack_from
         identity = list(range(len(cls.orders)))
         self.order = None if cls.orders == identity else cls.orders
         # Arrays and strings take pymavlink's own (slower, general) decode path.
@@ -102,13 +142,13 @@ class FrameParser:
         self._require_signed = require_signed
         self._types = {msgid: _MessageType(cls) for msgid, cls in mavlink.mavlink_map.items()}
         self._fallback = mavlink.MAVLink(None)
-        self._buf = bytearray()
-        self._consumed = 0  # stream offset of self._buf[0]
+        self._rest = b""  # bytes kept from earlier feeds: an undecided candidate
+        self._consumed = 0  # stream offset of self._rest[0]
         self._last_seq: dict[tuple[int, int], int] = {}
 
     def feed(self, data: bytes) -> list[Frame]:
         """Add received bytes; return the frames they completed, in stream order."""
-        self._buf += data
+        self._rest += data
         return self._scan(final=False)
 
     def finish(self) -> list[Frame]:
@@ -117,7 +157,8 @@ class FrameParser:
         return self._scan(final=True)
 
     def _scan(self, final: bool) -> list[Frame]:
-        buf = self._buf
+        buf = self._rest
+        view = memoryview(buf)
         stats = self.stats
         types = self._types
         verifier = self._verifier
@@ -142,45 +183,41 @@ class FrameParser:
             if flags & ~IFLAG_SIGNED:
                 pos = self._reject(start)
                 continue
-            signed = flags & IFLAG_SIGNED
             crc_at = start + HEADER_LEN + payload_len
-            end = crc_at + CRC_LEN + (SIGNATURE_BLOCK_LEN if signed else 0)
+            end = crc_at + CRC_LEN + (SIGNATURE_BLOCK_LEN if flags else 0)
             if end > n:
                 if final:
                     pos = self._reject(start)
                     continue
                 break
-            msgid = buf[start + 7] | buf[start + 8] << 8 | buf[start + 9] << 16
-            mtype = types.get(msgid)
+            mtype = types.get(buf[start + 7] | buf[start + 8] << 8 | buf[start + 9] << 16)
             if mtype is None:
                 stats.unknown_ids += 1
                 pos = self._reject(start)
                 continue
-            crc = mcrf4xx(mtype.crc_extra, mcrf4xx(buf[start + 1:crc_at]))
-            if crc != buf[crc_at] | buf[crc_at + 1] << 8:
+            if mcrf4xx(mtype.crc_extra, mcrf4xx(view[start + 1:crc_at])) \
+                    != buf[crc_at] | buf[crc_at + 1] << 8:
                 stats.crc_errors += 1
                 pos = self._reject(start)
                 continue
-            raw = bytes(buf[start:end])
-            system_id = raw[5]
-            component_id = raw[6]
-            if (signed and verifier is not None and not verifier.check(raw, system_id, component_id)) \
-                    or (not signed and self._require_signed):
+            raw = buf[start:end]
+            if (flags and verifier is not None and not verifier.check(raw, raw[5], raw[6])) \
+                    or (not flags and self._require_signed):
                 # A real frame (its CRC holds) that we refuse: skip it whole.
                 stats.signature_rejects += 1
                 stats.bytes_discarded += end - start
                 pos = end
                 continue
-            message = self._decode(mtype, raw, payload_len)
-            out.append(Frame(message, self._consumed + start, raw))
+            out.append(self._decode(mtype, raw, payload_len, self._consumed + start))
             stats.frames_ok += 1
-            source = (system_id, component_id)
+            source = raw[5] << 8 | raw[6]
             last = self._last_seq.get(source)
             if last is not None:
                 stats.seq_gaps += (raw[4] - last - 1) & 0xFF
             self._last_seq[source] = raw[4]
             pos = end
-        del buf[:pos]
+        view.release()
+        self._rest = buf[pos:]
         self._consumed += pos
         return out
 
@@ -190,26 +227,16 @@ class FrameParser:
         self.stats.bytes_discarded += 1
         return start + 1
 
-    def _decode(self, mtype: _MessageType, raw: bytes, payload_len: int) -> mavlink.MAVLink_message:
+    def _decode(self, mtype: _MessageType, raw: bytes, payload_len: int, offset: int) -> Frame:
         if not mtype.simple:
-            return self._fallback.decode(bytearray(raw))
-        payload = raw[HEADER_LEN:HEADER_LEN + payload_len]
-        size = mtype.size
-        if payload_len < size:
-            # MAVLink v2 truncates trailing zero bytes of the payload.
-            payload += bytes(size - payload_len)
-        elif payload_len > size:
-            payload = payload[:size]  # extension fields this dialect does not know
-        values = mtype.unpack(payload)
+            message = self._fallback.decode(bytearray(raw))
+            values = tuple(getattr(message, name) for name in mtype.cls.fieldnames)
+            return Frame(mtype.cls, values, offset, raw, message)
+        if payload_len >= mtype.size:  # longer: extension fields this dialect lacks
+            values = mtype.unpack_from(raw, HEADER_LEN)
+        else:  # MAVLink v2 truncates trailing zero bytes of the payload
+            values = mtype.unpack_from(raw[HEADER_LEN:HEADER_LEN + payload_len]
+                                       + bytes(mtype.size - payload_len))
         if mtype.order is not None:
-            values = [values[i] for i in mtype.order]
-        message = mtype.cls(*values)
-        message._header = mavlink.MAVLink_header(
-            raw[7] | raw[8] << 8 | raw[9] << 16, raw[2], raw[3], payload_len, raw[4], raw[5], raw[6])
-        message._msgbuf = bytearray(raw)
-        message._payload = raw[HEADER_LEN:HEADER_LEN + payload_len]
-        message._crc = raw[HEADER_LEN + payload_len] | raw[HEADER_LEN + payload_len + 1] << 8
-        if raw[2] & IFLAG_SIGNED:
-            message._signed = True
-            message._link_id = raw[-13]
-        return message
+            values = tuple([values[i] for i in mtype.order])
+        return Frame(mtype.cls, values, offset, raw)

@@ -8,6 +8,7 @@ sequence numbers, as on the real link.
 
 from __future__ import annotations
 
+import struct
 from dataclasses import dataclass
 from typing import Iterator
 
@@ -49,18 +50,44 @@ def field_limits(cls: type, which: str) -> dict:
     return values
 
 
+_STRUCT_CODES = {"uint8_t": "B", "int8_t": "b", "uint16_t": "H", "int16_t": "h",
+                 "uint32_t": "I", "int32_t": "i", "uint64_t": "Q", "int64_t": "q"}
+
+
+class _FieldDrawer:
+    """Draws all of a message's field values with two generator calls."""
+
+    def __init__(self, cls: type) -> None:
+        _check_scalar_fields(cls)
+        self.names = cls.fieldnames
+        self.int_slots = [i for i, t in enumerate(cls.fieldtypes) if t in _INT_TYPES]
+        self.float_slots = [(i, _FLOAT_TYPES[t]) for i, t in enumerate(cls.fieldtypes)
+                            if t in _FLOAT_TYPES]
+        self.ints = struct.Struct("<" + "".join(_STRUCT_CODES[cls.fieldtypes[i]]
+                                                for i in self.int_slots))
+
+    def draw(self, rng: np.random.Generator) -> dict:
+        values: list = [None] * len(self.names)
+        for slot, value in zip(self.int_slots, self.ints.unpack(rng.bytes(self.ints.size))):
+            values[slot] = value
+        k = len(self.float_slots)
+        if k:
+            floats = rng.standard_normal(k) * 10.0 ** rng.integers(-3, 4, size=k)
+            for (slot, ftype), value in zip(self.float_slots, floats):
+                values[slot] = float(ftype(value))
+        return dict(zip(self.names, values))
+
+
+_DRAWERS: dict[type, _FieldDrawer] = {}
+
+
 def random_fields(cls: type, rng: np.random.Generator) -> dict:
-    """Random values over each field's range; floats are finite float32/64 values."""
-    _check_scalar_fields(cls)
-    values = {}
-    for name, ftype in zip(cls.fieldnames, cls.fieldtypes):
-        if ftype in _INT_TYPES:
-            info = np.iinfo(_INT_TYPES[ftype])
-            values[name] = int(rng.integers(info.min, info.max, endpoint=True, dtype=_INT_TYPES[ftype]))
-        else:
-            value = rng.standard_normal() * 10.0 ** rng.integers(-3, 4)
-            values[name] = float(_FLOAT_TYPES[ftype](value))
-    return values
+    """Random values over each integer field's whole range; floats are finite float32 /
+    float64 values spread over magnitudes 1e-3..1e3."""
+    drawer = _DRAWERS.get(cls)
+    if drawer is None:
+        drawer = _DRAWERS[cls] = _FieldDrawer(cls)
+    return drawer.draw(rng)
 
 
 def build(encoder: Encoder, cls: type, fields: dict) -> mavlink.MAVLink_message:

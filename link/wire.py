@@ -90,18 +90,45 @@ class FaultInjector:
         return arr, keep
 
 
+class _Chunk:
+    """Bytes of one write in flight: line start time, delivered bytes and, when faults
+    removed some, the positions (within the write) of those delivered."""
+
+    __slots__ = ("start_units", "data", "positions")
+
+    def __init__(self, start_units: int, data: bytes, positions: np.ndarray | None) -> None:
+        self.start_units = start_units
+        self.data = data
+        self.positions = positions
+
+    def position(self, i: int) -> int:
+        return i if self.positions is None else int(self.positions[i])
+
+
 class _Direction:
-    """One direction of the wire: line timing, faults and the bytes in flight."""
+    """One direction of the wire: line timing, faults and the bytes in flight.
+
+    Times are kept in units of 1/baud ns: byte k (0-based) of a write that starts on the
+    line at S units has fully arrived at ceil((S + (k+1)·B) / baud) ns, B being one byte's
+    line time (10·1e9 units). Arrival times are computed from that only when needed.
+    """
 
     def __init__(self, baud: int, faults: WireFaults, rng: np.random.Generator) -> None:
         self._baud = baud
-        self._byte_units = BITS_PER_BYTE * NS_PER_S  # one byte's line time in 1/baud ns
+        self._byte_units = BITS_PER_BYTE * NS_PER_S
         self._faults = faults
-        self._injector = FaultInjector(faults, rng)
-        self._line_free_units = 0  # when the transmitter is next idle, in 1/baud ns
-        self._in_flight: deque[tuple[np.ndarray, bytes]] = deque()  # (arrival ns, bytes)
+        self._latency_ns = faults.extra_latency_ns
+        self._injector = FaultInjector(faults, rng) if (
+            faults.bit_error_rate or faults.byte_drop_prob or faults.burst_prob) else None
+        self._line_free_units = 0  # when the transmitter is next idle
+        self._in_flight: deque[_Chunk] = deque()
         self.bytes_sent = 0
         self.bytes_lost = 0
+
+    def _arrival_ns(self, start_units: int, positions: np.ndarray) -> np.ndarray:
+        whole_ns, rest_units = divmod(start_units, self._baud)
+        done_units = rest_units + (positions.astype(np.int64) + 1) * self._byte_units
+        return whole_ns + -(-done_units // self._baud) + self._latency_ns
 
     def write(self, data: bytes, now_ns: int) -> None:
         n = len(data)
@@ -109,36 +136,73 @@ class _Direction:
             return
         start_units = max(now_ns * self._baud, self._line_free_units)
         self._line_free_units = start_units + n * self._byte_units
-        whole_ns, rest_units = divmod(start_units, self._baud)
-        done_units = rest_units + np.arange(1, n + 1, dtype=np.int64) * self._byte_units
-        on_line_ns = whole_ns + -(-done_units // self._baud)  # ceil: complete at or after
-        arr, keep = self._injector.corrupt(data)
-        for cut_start, cut_end in self._faults.cuts:
-            keep &= ~((on_line_ns >= cut_start) & (on_line_ns < cut_end))
-        arrival_ns = on_line_ns[keep] + self._faults.extra_latency_ns
         self.bytes_sent += n
-        self.bytes_lost += n - int(arrival_ns.size)
-        if arrival_ns.size:
-            self._in_flight.append((arrival_ns, arr[keep].tobytes()))
+        positions = None
+        if self._injector is not None:
+            travelled, keep = self._injector.corrupt(data)
+            data = travelled.tobytes()
+            if not keep.all():
+                positions = np.flatnonzero(keep)
+        if self._faults.cuts:
+            if positions is None:
+                positions = np.arange(n)
+            on_line_ns = self._arrival_ns(start_units, positions) - self._latency_ns
+            keep = np.ones(positions.size, dtype=bool)
+            for cut_start, cut_end in self._faults.cuts:
+                keep &= ~((on_line_ns >= cut_start) & (on_line_ns < cut_end))
+            positions = positions[keep]
+        if positions is not None:
+            data = bytes(np.frombuffer(data, dtype=np.uint8)[positions])
+            self.bytes_lost += n - len(data)
+            if positions.size == n:
+                positions = None
+        if data:
+            self._in_flight.append(_Chunk(start_units, data, positions))
 
-    def read(self, now_ns: int) -> list[tuple[np.ndarray, bytes]]:
-        """Pop the bytes arrived by ``now_ns``, as (arrival times, bytes) chunks."""
+    def _arrived_count(self, chunk: _Chunk, now_ns: int) -> int:
+        """How many of the chunk's delivered bytes have arrived by ``now_ns``."""
+        done = ((now_ns - self._latency_ns) * self._baud - chunk.start_units) // self._byte_units
+        if done <= 0:
+            return 0
+        if chunk.positions is None:
+            return min(done, len(chunk.data))
+        return int(np.searchsorted(chunk.positions, done, side="left"))
+
+    def _pop_arrived(self, now_ns: int) -> list[tuple[_Chunk, int]]:
+        """Remove the bytes arrived by ``now_ns``; return (chunk, count) pieces."""
         out = []
         in_flight = self._in_flight
         while in_flight:
-            times, data = in_flight[0]
-            if times[-1] <= now_ns:
-                out.append(in_flight.popleft())
+            chunk = in_flight[0]
+            count = self._arrived_count(chunk, now_ns)
+            if count == len(chunk.data):
+                out.append((in_flight.popleft(), count))
                 continue
-            cut = int(np.searchsorted(times, now_ns, side="right"))
-            if cut:
-                out.append((times[:cut], data[:cut]))
-                in_flight[0] = (times[cut:], data[cut:])
+            if count:
+                out.append((_Chunk(chunk.start_units, chunk.data[:count],
+                                   None if chunk.positions is None else chunk.positions[:count]),
+                            count))
+                rest = np.arange(count, len(chunk.data)) if chunk.positions is None \
+                    else chunk.positions[count:]
+                in_flight[0] = _Chunk(chunk.start_units, chunk.data[count:], rest)
             break
         return out
 
+    def read(self, now_ns: int) -> bytes:
+        return b"".join(chunk.data for chunk, _ in self._pop_arrived(now_ns))
+
+    def read_timed(self, now_ns: int) -> list[tuple[np.ndarray, bytes]]:
+        out = []
+        for chunk, count in self._pop_arrived(now_ns):
+            positions = np.arange(count) if chunk.positions is None else chunk.positions
+            out.append((self._arrival_ns(chunk.start_units, positions), chunk.data))
+        return out
+
     def next_arrival_ns(self) -> int | None:
-        return int(self._in_flight[0][0][0]) if self._in_flight else None
+        if not self._in_flight:
+            return None
+        chunk = self._in_flight[0]
+        return int(self._arrival_ns(chunk.start_units, np.array([chunk.position(0)]))[0])
 
 
 class WireEnd:
@@ -160,11 +224,11 @@ class WireEnd:
     def read(self, timeout_s: float = 0.0) -> bytes:
         """Bytes arrived by now. ``timeout_s`` is ignored: simulated time only moves
         when the caller advances it."""
-        return b"".join(data for _, data in self._rx.read(self._wire.now_ns))
+        return self._rx.read(self._wire.now_ns)
 
     def read_timed(self) -> list[tuple[np.ndarray, bytes]]:
         """Like :meth:`read`, with each byte's arrival time (ns) — for raw-link logs."""
-        return self._rx.read(self._wire.now_ns)
+        return self._rx.read_timed(self._wire.now_ns)
 
     def next_arrival_ns(self) -> int | None:
         """Arrival time of the next byte in flight towards this end, if any."""
