@@ -14,6 +14,7 @@ itself (``mavutil`` would take any string containing ':' for UDP).
 from __future__ import annotations
 
 import os
+import queue
 import select
 import tty
 from typing import Protocol
@@ -58,7 +59,7 @@ class SerialTransport:
     def write(self, data: bytes) -> None:
         try:
             self._port.write(data)
-        except serial.SerialTimeoutException:
+        except (serial.SerialTimeoutException, queue.Full):  # loop:// raises queue.Full
             raise LinkError(f"write to {self.url} timed out after {WRITE_TIMEOUT_S} s "
                             "(nobody is reading the other end)") from None
         except (serial.SerialException, OSError) as exc:
