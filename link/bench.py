@@ -18,7 +18,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from link.dialect import statefly as mavlink
-from link.parser import FrameParser
+from link.parser import Frame, FrameParser
 from link.vectors import generate_frames
 
 CHUNK = 4096
@@ -47,23 +47,22 @@ def _chunks(stream: bytes) -> list[bytes]:
     return [stream[i:i + CHUNK] for i in range(0, len(stream), CHUNK)]
 
 
-def decode_ours(chunks: list[bytes]) -> list[bytes]:
+def _parse(chunks: list[bytes]) -> list[Frame]:
     parser = FrameParser()
     frames = []
     for chunk in chunks:
         frames.extend(parser.feed(chunk))
     frames.extend(parser.finish())
-    return [f.raw for f in frames]
+    return frames
+
+
+def decode_ours(chunks: list[bytes]) -> list[bytes]:
+    return [f.raw for f in _parse(chunks)]
 
 
 def decode_ours_objects(chunks: list[bytes]) -> list[bytes]:
     """As :func:`decode_ours`, also building every pymavlink message object."""
-    parser = FrameParser()
-    frames = []
-    for chunk in chunks:
-        frames.extend(parser.feed(chunk))
-    frames.extend(parser.finish())
-    return [bytes(f.message.get_msgbuf()) for f in frames]
+    return [bytes(f.message.get_msgbuf()) for f in _parse(chunks)]
 
 
 def decode_pymavlink(chunks: list[bytes]) -> list[bytes]:
