@@ -20,7 +20,7 @@ from tqdm import tqdm
 from link.errors import LinkError
 from link.parser import Frame, FrameParser
 from link.signing import KEY_LEN, SignatureVerifier, SigningKey, load_key
-from link.transport import PtyPair, SerialTransport, url_scheme
+from link.transport import SerialTransport, url_scheme
 from link.wire import DEFAULT_BAUD, WireFaults
 
 SIDECAR_FORMAT = "statefly-linktest-vectors/1"

@@ -28,7 +28,7 @@ from link.parser import Frame, FrameParser
 from link.signing import SignatureVerifier, SigningKey
 from link.transport import PtyPair, SerialTransport, url_scheme
 from link.vectors import generate_frames
-from link.wire import FaultInjector, SimWire, WireFaults
+from link.wire import NO_FAULTS, FaultInjector, SimWire, WireFaults
 
 #: How far back in the sent frames a returning frame is looked for.
 MATCH_WINDOW = 1024
@@ -90,7 +90,7 @@ class _Matcher:
 
 
 def run_loopback(url: str, *, baud: int = 115_200, frames: int = 1000,
-                 faults: WireFaults = WireFaults(), key: SigningKey | None = None,
+                 faults: WireFaults = NO_FAULTS, key: SigningKey | None = None,
                  seed: int = 0, progress: bool = True) -> LoopbackReport:
     """Send ``frames`` frames through the loopback at ``url`` and report what came back."""
     if frames <= 0:

@@ -59,6 +59,9 @@ class WireFaults:
                 raise ValueError(f"cut window ends before it starts: ({start}, {end})")
 
 
+NO_FAULTS = WireFaults()
+
+
 class FaultInjector:
     """Applies the time-independent faults (bit errors, bursts, drops) to a byte chunk.
 
@@ -245,7 +248,7 @@ class SimWire:
     Each direction draws from its own generator spawned from ``seed``.
     """
 
-    def __init__(self, baud: int = DEFAULT_BAUD, faults: WireFaults = WireFaults(), seed: int = 0,
+    def __init__(self, baud: int = DEFAULT_BAUD, faults: WireFaults = NO_FAULTS, seed: int = 0,
                  *, faults_ab: WireFaults | None = None, faults_ba: WireFaults | None = None,
                  start_ns: int = 0) -> None:
         if baud <= 0:

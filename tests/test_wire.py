@@ -88,7 +88,7 @@ def test_extra_latency_delays_every_byte():
 def _run(seed: int, faults: WireFaults):
     wire = SimWire(115_200, faults, seed)
     rng = np.random.default_rng(123)
-    for i in range(200):
+    for _ in range(200):
         wire.a.write(rng.bytes(int(rng.integers(1, 60))))
         wire.advance_to(wire.now_ns + 2_000_000)
     wire.advance_to(wire.now_ns + 10**9)
