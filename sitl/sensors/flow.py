@@ -1,0 +1,136 @@
+"""PMW3901-like optical-flow sensor of the Crazyflie Flow deck v2, looking down.
+
+The model is exactly the measurement model of the firmware's EKF flow update
+(``kalmanCoreUpdateWithFlow`` in ``src/modules/src/kalman_core/mm_flow.c``; Mueller,
+Hamer and D'Andrea), evaluated on ground truth, so the EKF in ``flight/`` inverts it:
+
+    k         = dt·Npix / (θpix·resolution)                       counts per rad
+    dpixel_x  = k·(v_bx·R22 / h − ω_y) + noise
+    dpixel_y  = k·(v_by·R22 / h + ω_x) + noise
+
+- ``v_b = Rᵀ·v_world``: the true velocity in ``body`` (x forward, y left, z up), m/s;
+- ``R22`` = world-z component of body z = cos(tilt), from the true quaternion;
+- ``h``: vertical height of the sensor above the floor (m); the distance along the
+  sensor's axis is h/R22, so v·R22/h is the velocity over the along-axis distance;
+- ``ω_x``, ``ω_y``: true body rates (rad/s) about body x (forward; positive = right side
+  down) and body y (left; positive = nose down, as REP-103's positive pitch);
+- ``dt``: the interval the counts accumulate over (s), reported with the sample.
+
+Signs, in words: flying forward gives positive ``dpixel_x``, flying left positive
+``dpixel_y``; pitching nose down alone gives negative ``dpixel_x`` (the view sweeps
+backward, as if flying backward); rolling right side down alone gives positive
+``dpixel_y``. The Crazyflie firmware's body frame is the same FLU frame, so these are
+the firmware's signs unchanged.
+
+Units: counts as the deck driver hands them to the estimator (``flowdeck_v1v2.c``:
+``dpixelx = -deltaY``, ``dpixely = -deltaX``, i.e. the PMW3901's axes already flipped
+onto the body's). The EKF multiplies counts by ``FLOW_RESOLUTION`` = 0.1 (the firmware
+measured 10 counts per model pixel) and its std likewise: 2.0 counts ↔ 0.2 pixels.
+``flight/`` applies the firmware's outlier gate (|counts| < 100) itself.
+
+No measurement (``None``) when the sensor is below its working distance, above an
+optional ceiling, or tilted so far that its field of view leaves the floor.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from sitl.truth import DroneTruth
+
+
+@dataclass(frozen=True, slots=True)
+class FlowConfig:
+    """PMW3901 on the Flow deck v2, with the firmware's flow-model constants.
+
+    Sources: Crazyflie firmware ``mm_flow.c`` (Npix, θpix, FLOW_RESOLUTION),
+    ``flowdeck_v1v2.c`` (rate, std), PixArt PMW3901 datasheet (working range).
+    """
+
+    #: Read rate (Hz): the deck task reads the sensor every 10 ms (``vTaskDelay(10)``).
+    rate_hz: float = 100.0
+    #: Pixels across the field of view, both axes: firmware ``Npix`` = 35.
+    npix: float = 35.0
+    #: The firmware's ``thetapix`` = 0.71674 = 2·sin(42°/2), from a 42° aperture (rad).
+    theta_pix_rad: float = 0.71674
+    #: Model pixels per reported count: firmware ``FLOW_RESOLUTION`` = 0.1.
+    resolution_px_per_count: float = 0.1
+    #: Gaussian noise per axis (counts): the firmware's default ``flowStdFixed`` = 2.0.
+    noise_std_counts: float = 2.0
+    #: Round to whole counts, as the sensor's int16 motion registers do.
+    quantise: bool = True
+    #: Below this height (m) no flow: PMW3901 working range starts at 80 mm.
+    min_height_m: float = 0.08
+    #: Above this height (m) no flow; None: no ceiling (the datasheet range is
+    #: 80 mm to infinity; texture and light, not distance, limit it in practice).
+    max_height_m: float | None = None
+    #: Beyond this tilt (rad) no flow: 90° − 21° (half the 42° aperture) is where the
+    #: edge of the field of view reaches the horizon.
+    max_tilt_rad: float = math.radians(69.0)
+
+    def __post_init__(self) -> None:
+        for name in ("rate_hz", "npix", "theta_pix_rad", "resolution_px_per_count"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.noise_std_counts < 0:
+            raise ValueError(f"noise_std_counts must not be negative, got {self.noise_std_counts}")
+        if self.min_height_m < 0:
+            raise ValueError(f"min_height_m must not be negative, got {self.min_height_m}")
+        if self.max_height_m is not None and not self.max_height_m > self.min_height_m:
+            raise ValueError(f"max_height_m ({self.max_height_m}) must exceed "
+                             f"min_height_m ({self.min_height_m})")
+        if not 0 < self.max_tilt_rad <= math.pi / 2:
+            raise ValueError(f"max_tilt_rad must be in (0, pi/2], got {self.max_tilt_rad}")
+
+
+@dataclass(frozen=True, slots=True)
+class FlowSample:
+    """Accumulated flow over ``dt_s``, in body-aligned axes (see module docstring)."""
+
+    t_ns: int        # simulated time of the read
+    dpixel_x: float  # counts; whole numbers when quantised
+    dpixel_y: float  # counts
+    dt_s: float      # accumulation interval (s)
+
+
+class Flow:
+    """The flow sensor with its own noise stream; all randomness comes from ``rng``."""
+
+    __slots__ = ("_config", "_cos_max_tilt", "_rng")
+
+    def __init__(self, config: FlowConfig, rng: np.random.Generator) -> None:
+        self._config = config
+        self._rng = rng
+        self._cos_max_tilt = math.cos(config.max_tilt_rad)
+
+    def sample(self, t_ns: int, truth: DroneTruth, height_over_floor_m: float,
+               dt_s: float) -> FlowSample | None:
+        """Flow counts accumulated over the ``dt_s`` ending at ``t_ns``, or None.
+
+        ``height_over_floor_m`` is the sensor's vertical height above the (flat) floor.
+        """
+        cfg = self._config
+        h = height_over_floor_m
+        w, x, y, z = truth.quaternion
+        r22 = 1.0 - 2.0 * (x * x + y * y)
+        if (r22 <= self._cos_max_tilt or h < cfg.min_height_m
+                or (cfg.max_height_m is not None and h > cfg.max_height_m)):
+            return None
+        vx, vy, vz = truth.velocity
+        # v_body = Rᵀ v_world: the first two columns of the body→world rotation matrix.
+        vbx = (1.0 - 2.0 * (y * y + z * z)) * vx + 2.0 * (x * y + w * z) * vy \
+            + 2.0 * (x * z - w * y) * vz
+        vby = 2.0 * (x * y - w * z) * vx + (1.0 - 2.0 * (x * x + z * z)) * vy \
+            + 2.0 * (y * z + w * x) * vz
+        rate_x, rate_y, _ = truth.body_rates
+        k = dt_s * cfg.npix / (cfg.theta_pix_rad * cfg.resolution_px_per_count)
+        noise_x, noise_y = self._rng.standard_normal(2).tolist()
+        nx = k * (vbx * r22 / h - rate_y) + cfg.noise_std_counts * noise_x
+        ny = k * (vby * r22 / h + rate_x) + cfg.noise_std_counts * noise_y
+        if cfg.quantise:
+            nx = float(round(nx))
+            ny = float(round(ny))
+        return FlowSample(t_ns, nx, ny, dt_s)
