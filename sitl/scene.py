@@ -1,0 +1,152 @@
+"""The one scene description every consumer draws from: the camera renderer (any camera
+pose, every frame), the truth logger (head pose every 10 ms) and the Foxglove ``/scene``
+topic (`scene_update`).
+
+`scene_at` evaluates the behaviour at a time relative to the anchor (CNN output enabled,
+t = 0), poses the subject's body and bundles it with the room. Everything is in ``world``
+(DESIGN.md: z up, origin on the floor below the take-off point), metres and radians.
+A renderer needs nothing else: room rectangles with their looks (`Room.surfaces`), and
+the body as ellipsoids, boxes and tapered capsules with world poses and colours, which is
+enough for perspective and occlusion from any viewpoint.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from sitl.behaviour import Behaviour
+from sitl.room import Room
+from sitl.subject import RGB, Body, Capsule, SubjectPose, SubjectSpec, body
+from sitl.truth import Quat, Vec3
+
+# Walls and floor are drawn in Foxglove as thin slabs just outside the room volume.
+_SLAB_M = 0.02
+# See-through walls, so a 3D panel looking from outside still shows the person; the
+# ceiling is left out for the same reason (the renderer still has it: Room.surfaces).
+_WALL_ALPHA = 0.25
+_IDENTITY: Quat = (1.0, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class Scene:
+    """Everything visible at one moment, in world."""
+
+    t_rel_s: float          # s after the anchor (CNN output enabled)
+    room: Room
+    subject: SubjectSpec
+    pose: SubjectPose
+    body: Body
+
+    @property
+    def head_position(self) -> Vec3:
+        """Head centre, world (m): the CNN's x, y, z label before the base transform."""
+        return self.body.head_position
+
+    @property
+    def head_yaw(self) -> float:
+        """Subject's facing yaw, world (rad): the CNN's phi before the base transform."""
+        return self.body.head_yaw
+
+
+def scene_at(room: Room, subject: SubjectSpec, behaviour: Behaviour, t_rel_s: float) -> Scene:
+    """The scene `t_rel_s` seconds after the anchor. Pure and deterministic."""
+    pose = behaviour.at(t_rel_s)
+    if not room.contains(pose.x_m, pose.y_m):
+        raise ValueError(f"behaviour {behaviour.name!r} puts the subject at "
+                         f"({pose.x_m:.2f}, {pose.y_m:.2f}) m, outside the room, at "
+                         f"t = {t_rel_s} s")
+    return Scene(t_rel_s, room, subject, pose, body(subject, pose))
+
+
+def scene_update(scene: Scene, t_ns: int) -> dict[str, Any]:
+    """A ``foxglove.SceneUpdate`` message (JSON encoding) with two entities in frame
+    ``world``: ``room`` (floor and walls as cubes) and ``subject`` (the body as spheres,
+    cylinders and cubes). `t_ns` is the simulated time of the message (ns, ≥ 0)."""
+    if t_ns < 0:
+        raise ValueError(f"t_ns must be >= 0 (foxglove time is unsigned), got {t_ns}")
+    stamp = {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000}
+    return {"deletions": [],
+            "entities": [_room_entity(scene.room, stamp), _subject_entity(scene, stamp)]}
+
+
+def _vec(v: Vec3) -> dict[str, float]:
+    return {"x": v[0], "y": v[1], "z": v[2]}
+
+
+def _pose(position: Vec3, q: Quat) -> dict[str, Any]:
+    return {"position": _vec(position),
+            "orientation": {"x": q[1], "y": q[2], "z": q[3], "w": q[0]}}
+
+
+def _color(rgb: RGB, a: float = 1.0) -> dict[str, float]:
+    return {"r": rgb[0], "g": rgb[1], "b": rgb[2], "a": a}
+
+
+def _cube(centre: Vec3, size: Vec3, q: Quat, rgb: RGB, a: float = 1.0) -> dict[str, Any]:
+    return {"pose": _pose(centre, q), "size": _vec(size), "color": _color(rgb, a)}
+
+
+def _sphere(centre: Vec3, radii: Vec3, q: Quat, rgb: RGB) -> dict[str, Any]:
+    # SpherePrimitive.size is the diameter along each axis, so it also draws ellipsoids.
+    return {"pose": _pose(centre, q), "size": _vec((2 * radii[0], 2 * radii[1], 2 * radii[2])),
+            "color": _color(rgb)}
+
+
+def _cylinder(k: Capsule) -> dict[str, Any]:
+    """The conical middle of a tapered capsule: CylinderPrimitive runs along its own z from
+    the bottom face (k.a) to the top face (k.b); the scales taper it."""
+    dx, dy, dz = k.b[0] - k.a[0], k.b[1] - k.a[1], k.b[2] - k.a[2]
+    length = math.sqrt(dx * dx + dy * dy + dz * dz)
+    ux, uy, uz = dx / length, dy / length, dz / length
+    # Shortest rotation taking +z onto u: axis z × u, half-angle quaternion (1 + z·u, z × u).
+    w, x, y = 1.0 + uz, -uy, ux
+    n = math.sqrt(w * w + x * x + y * y)
+    q: Quat = (w / n, x / n, y / n, 0.0) if n > 1e-9 else (0.0, 1.0, 0.0, 0.0)
+    r = max(k.radius_a, k.radius_b)
+    centre = ((k.a[0] + k.b[0]) / 2, (k.a[1] + k.b[1]) / 2, (k.a[2] + k.b[2]) / 2)
+    return {"pose": _pose(centre, q), "size": _vec((2 * r, 2 * r, length)),
+            "bottom_scale": k.radius_a / r, "top_scale": k.radius_b / r,
+            "color": _color(k.rgb)}
+
+
+def _entity(stamp: dict[str, int], entity_id: str, metadata: list[dict[str, str]],
+            cubes: list[dict[str, Any]], spheres: list[dict[str, Any]],
+            cylinders: list[dict[str, Any]]) -> dict[str, Any]:
+    return {"timestamp": stamp, "frame_id": "world", "id": entity_id,
+            "lifetime": {"sec": 0, "nsec": 0},  # zero: stays until replaced
+            "frame_locked": False, "metadata": metadata, "arrows": [], "cubes": cubes,
+            "spheres": spheres, "cylinders": cylinders, "lines": [], "triangles": [],
+            "texts": [], "models": []}
+
+
+def _grey(g: float) -> RGB:
+    return (g, g, g)
+
+
+def _room_entity(room: Room, stamp: dict[str, int]) -> dict[str, Any]:
+    x0, y0, sx, sy, h = (room.origin_x_m, room.origin_y_m, room.size_x_m, room.size_y_m,
+                         room.height_m)
+    cx, cy, t = x0 + sx / 2, y0 + sy / 2, _SLAB_M
+    cubes = [_cube((cx, cy, -t / 2), (sx, sy, t), _IDENTITY, _grey(room.floor.grey))]
+    for (centre, size), look in zip(
+            (((x0 - t / 2, cy, h / 2), (t, sy, h)), ((x0 + sx + t / 2, cy, h / 2), (t, sy, h)),
+             ((cx, y0 - t / 2, h / 2), (sx, t, h)), ((cx, y0 + sy + t / 2, h / 2), (sx, t, h))),
+            room.walls, strict=True):
+        cubes.append(_cube(centre, size, _IDENTITY, _grey(look.grey), _WALL_ALPHA))
+    metadata = [{"key": "size_m", "value": f"{sx} x {sy} x {h}"}]
+    return _entity(stamp, "room", metadata, cubes, [], [])
+
+
+def _subject_entity(scene: Scene, stamp: dict[str, int]) -> dict[str, Any]:
+    b = scene.body
+    spheres = [_sphere(e.centre, e.radii, e.orientation, e.rgb) for e in b.ellipsoids]
+    for k in b.capsules:  # the round ends of each tapered capsule
+        spheres.append(_sphere(k.a, (k.radius_a,) * 3, _IDENTITY, k.rgb))
+        spheres.append(_sphere(k.b, (k.radius_b,) * 3, _IDENTITY, k.rgb))
+    metadata = [{"key": "subject_id", "value": str(scene.subject.id)},
+                {"key": "posture", "value": f"{scene.pose.posture:.3f}"}]
+    return _entity(stamp, "subject", metadata,
+                   [_cube(o.centre, o.size, o.orientation, o.rgb) for o in b.boxes],
+                   spheres, [_cylinder(k) for k in b.capsules])
