@@ -143,6 +143,7 @@ class FlightLogWriter:
         # included) leaves it set, the chunk in progress may hold half a record.
         self._busy = False
         self.finished = False
+        self.messages_written = 0
         self._mcap.start(library=f"statefly {record['statefly_version']}; {LIBRARY_IDENTIFIER}")
         self._mcap.add_metadata(METADATA_NAME, record)
         self._file.flush()
@@ -158,6 +159,7 @@ class FlightLogWriter:
         data = to_json(message)  # before touching the mcap writer: a bad message costs nothing
         self._busy = True
         self._add(channel_id, log_time_ns, data, log_time_ns)
+        self.messages_written += 1
         if log_time_ns >= self._next_flush_ns:
             self._mcap.flush()
             self._next_flush_ns = log_time_ns + self._flush_interval_ns

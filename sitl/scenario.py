@@ -1,0 +1,239 @@
+"""Scenarios: what one SITL run flies, as a TOML file users can read and write.
+
+Schema (every table and key optional; defaults are the Crazyflie's and the paper's)::
+
+    name = "kneel"                 # shown in logs and file names
+    description = "..."
+    seed = 1                       # one run seed; components spawn their own streams
+    duration_s = 20.0              # simulated seconds
+    physics_rate_hz = 1000.0       # JSBSim step
+
+    [room]                         # sitl.room.Room: size_x_m, size_y_m, height_m, origin_x_m,
+                                   # origin_y_m, floor/ceiling/walls looks, lighting
+    [subject]
+    id = 1                         # built-in subject 1, 2 or 3 (1.60, 1.75, 1.90 m)
+    behaviour = "kneel"            # a built-in behaviour ("stand", "kneel") or a behaviour
+                                   # TOML file, relative to this file
+    # or inline keyframes instead of `behaviour` (times relative to the CNN enable):
+    # [[subject.keyframes]]
+    # t = 0.0, x = 6.0, y = 0.0, yaw_deg = 180.0, posture = 0.0
+
+    [drone]
+    position_m = [0.0, 0.0, 0.0]   # take-off point, world
+    yaw_rad = 0.0
+
+    [mission]
+    kind = "hover"                 # "hover", "waypoints" or "follow"
+    takeoff_s = 0.5                # when the motors arm
+    takeoff_height_m = 0.5
+    cnn_enable_s = 4.0             # when the CNN output is enabled: t = 0 of behaviours
+    waypoints_m = [[1, 0, 0.5], …] # for "waypoints", flown in order
+    waypoint_period_s = 2.0
+    land_s = 0.0                   # when to land; 0 = never (hold to the end)
+
+    [sensors.imu]                  # sitl.sensors.ImuConfig fields
+    [sensors.flow]                 # sitl.sensors.FlowConfig fields
+    [sensors.range]                # sitl.sensors.RangeConfig fields
+
+    [link]                         # the simulated STM32 <-> GAP8 UART
+    baud = 115200
+    bit_error_rate = 0.0
+    byte_drop_prob = 0.0
+    burst_prob = 0.0
+    cuts_s = [[8.0, 10.0]]         # windows in which the wire is cut, simulated seconds
+    extra_latency_ms = 0.0
+
+    [log]
+    truth_rate_hz = 100.0          # /truth/*, /tf, /control/motors
+    scene_rate_hz = 10.0           # /scene (the person moves; the room is sent each time)
+    imu_batch = 10                 # IMU samples per /sensors/imu message
+
+Unknown keys and bad values are errors naming the key (:class:`sitl.config.ConfigError`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any, Literal
+
+try:
+    import tomllib
+except ModuleNotFoundError:  # Python 3.10
+    import tomli as tomllib  # type: ignore[no-redef]
+
+from link.wire import DEFAULT_BAUD, WireFaults
+from sitl.behaviour import BUILTIN_BEHAVIOURS, Behaviour, BehaviourError, builtin_behaviour
+from sitl.config import ConfigError, from_dict, to_dict
+from sitl.room import Room
+from sitl.sensors import FlowConfig, ImuConfig, RangeConfig
+from sitl.subject import builtin_subject
+
+Vec3 = tuple[float, float, float]
+SCENARIO_DIR = resources.files("sitl") / "data" / "scenarios"
+
+
+@dataclass(frozen=True)
+class SubjectSetup:
+    id: int = 1
+    behaviour: str = "stand"
+    keyframes: tuple[Any, ...] = ()
+
+    def __post_init__(self) -> None:
+        try:
+            builtin_subject(self.id)
+        except (KeyError, ValueError) as exc:
+            raise ValueError(f"id: {exc}") from None
+
+
+@dataclass(frozen=True)
+class DroneStart:
+    position_m: Vec3 = (0.0, 0.0, 0.0)
+    yaw_rad: float = 0.0
+
+
+@dataclass(frozen=True)
+class Mission:
+    kind: Literal["hover", "waypoints", "follow"] = "hover"
+    takeoff_s: float = 0.5
+    takeoff_height_m: float = 0.5   # the paper's hover height before following
+    cnn_enable_s: float = 4.0
+    waypoints_m: tuple[Vec3, ...] = ()
+    waypoint_period_s: float = 2.0
+    land_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.takeoff_height_m <= 0:
+            raise ValueError(f"takeoff_height_m must be positive, got {self.takeoff_height_m}")
+        if self.kind == "waypoints" and not self.waypoints_m:
+            raise ValueError("waypoints_m: a waypoints mission needs at least one waypoint")
+        if self.waypoint_period_s <= 0:
+            raise ValueError(f"waypoint_period_s must be positive, got {self.waypoint_period_s}")
+
+
+@dataclass(frozen=True)
+class Sensors:
+    imu: ImuConfig = field(default_factory=ImuConfig)
+    flow: FlowConfig = field(default_factory=FlowConfig)
+    range: RangeConfig = field(default_factory=RangeConfig)
+
+
+@dataclass(frozen=True)
+class LinkSetup:
+    baud: int = DEFAULT_BAUD
+    bit_error_rate: float = 0.0
+    byte_drop_prob: float = 0.0
+    burst_prob: float = 0.0
+    cuts_s: tuple[tuple[float, float], ...] = ()
+    extra_latency_ms: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.baud <= 0:
+            raise ValueError(f"baud must be positive, got {self.baud}")
+        self.faults()  # WireFaults checks the ranges
+
+    def faults(self) -> WireFaults:
+        return WireFaults(bit_error_rate=self.bit_error_rate, byte_drop_prob=self.byte_drop_prob,
+                          burst_prob=self.burst_prob,
+                          cuts=tuple((round(a * 1e9), round(b * 1e9)) for a, b in self.cuts_s),
+                          extra_latency_ns=round(self.extra_latency_ms * 1e6))
+
+
+@dataclass(frozen=True)
+class LogSetup:
+    truth_rate_hz: float = 100.0
+    scene_rate_hz: float = 10.0
+    imu_batch: int = 10
+
+    def __post_init__(self) -> None:
+        if self.truth_rate_hz <= 0 or self.scene_rate_hz <= 0:
+            raise ValueError("truth_rate_hz and scene_rate_hz must be positive")
+        if self.imu_batch < 1:
+            raise ValueError(f"imu_batch must be >= 1, got {self.imu_batch}")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str = "custom"
+    description: str = ""
+    seed: int = 0
+    duration_s: float = 10.0
+    physics_rate_hz: float = 1000.0
+    room: Room = field(default_factory=Room)
+    subject: SubjectSetup = field(default_factory=SubjectSetup)
+    drone: DroneStart = field(default_factory=DroneStart)
+    mission: Mission = field(default_factory=Mission)
+    sensors: Sensors = field(default_factory=Sensors)
+    link: LinkSetup = field(default_factory=LinkSetup)
+    log: LogSetup = field(default_factory=LogSetup)
+    #: Where the scenario came from (for relative behaviour paths); not a TOML key.
+    source: str = field(default="", compare=False)
+
+    def __post_init__(self) -> None:
+        if self.duration_s <= 0:
+            raise ValueError(f"duration_s must be positive, got {self.duration_s}")
+        if not 100.0 <= self.physics_rate_hz <= 10_000.0:
+            raise ValueError(f"physics_rate_hz must be in [100, 10000], got {self.physics_rate_hz}")
+
+    def behaviour(self) -> Behaviour:
+        """The subject's behaviour: inline keyframes, a built-in, or a file."""
+        setup = self.subject
+        try:
+            if setup.keyframes:
+                return Behaviour.from_dict({"name": f"{self.name}-inline",
+                                            "keyframes": list(setup.keyframes)})
+            if setup.behaviour in BUILTIN_BEHAVIOURS:
+                return builtin_behaviour(setup.behaviour)
+            path = Path(setup.behaviour)
+            if not path.is_absolute() and self.source:
+                path = Path(self.source).parent / path
+            if not path.is_file():
+                raise ConfigError(f"[subject] behaviour: {setup.behaviour!r} is neither a built-in "
+                                  f"({', '.join(BUILTIN_BEHAVIOURS)}) nor a file")
+            return Behaviour.from_file(path)
+        except BehaviourError as exc:
+            raise ConfigError(f"[subject] {exc}") from None
+
+    def to_dict(self) -> dict:
+        data = to_dict(self)
+        data.pop("source")
+        return data
+
+
+def builtin_scenarios() -> list[str]:
+    return sorted(p.name.removesuffix(".toml") for p in SCENARIO_DIR.iterdir()
+                  if p.name.endswith(".toml"))
+
+
+def parse_scenario(text: str, source: str = "<string>") -> Scenario:
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{source}: invalid TOML: {exc}") from None
+    try:
+        scenario = from_dict(Scenario, data)
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+    scenario = replace(scenario, source=source)
+    try:
+        scenario.behaviour()  # fail now, not in the middle of a flight
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+    return scenario
+
+
+def load_scenario(name_or_path: str) -> Scenario:
+    """A built-in scenario by name, or a scenario TOML file."""
+    if name_or_path in builtin_scenarios():
+        resource = SCENARIO_DIR / f"{name_or_path}.toml"
+        return parse_scenario(resource.read_text(), f"{name_or_path}.toml")
+    path = Path(name_or_path)
+    if not path.is_file():
+        raise ConfigError(f"unknown scenario {name_or_path!r}: not a built-in "
+                          f"({', '.join(builtin_scenarios())}) and no such file")
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(f"cannot read {path}: {exc.strerror}") from None
+    return parse_scenario(text, str(path))

@@ -1,0 +1,262 @@
+"""The SITL world: airframe, sensors, room and subject, stepped by the lockstep clock and
+logged to MCAP.
+
+One :class:`World` is one flight. Its tasks, in the order they run within a tick:
+
+======================  ==========  ====================================================
+task                    rate        does
+======================  ==========  ====================================================
+physics                 1 kHz       JSBSim step with the current PWM; IMU sample
+control                 500 Hz      the pilot turns the state into motor PWM
+mission                 100 Hz      the mission's setpoint and its events
+flow                    100 Hz      optical-flow sample
+range                   40 Hz       ToF sample
+truth log               100 Hz      /truth/drone, /truth/subject, /tf, /control/*
+scene log               10 Hz       /scene, world→subject transform
+======================  ==========  ====================================================
+
+The pilot is :class:`sitl.testpilot.TestPilot` (truth-fed scaffolding) until ``flight/``
+lands. Randomness: one run seed; each component draws its own generator from
+``SeedSequence(seed).spawn(...)`` in the fixed order of :data:`RNG_STREAMS`, so adding a
+component at the end never changes the noise of the others.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from sitl import schemas
+from sitl.airframe import Airframe, AirframeParams
+from sitl.clock import LockstepClock, period_ns
+from sitl.flightlog import FlightLogWriter
+from sitl.scenario import Scenario
+from sitl.scene import scene_at, scene_update
+from sitl.sensors import Flow, Imu, Range
+from sitl.subject import builtin_subject, head_pose
+from sitl.testpilot import TestPilot
+from sitl.truth import DroneTruth, Vec3
+
+#: Generator streams spawned from the run seed, in this order (append only).
+RNG_STREAMS = ("imu", "flow", "range", "wire", "perception")
+#: The AI-deck camera sits on the front of the drone, looking forward (REFERENCE §3).
+CAMERA_OFFSET_M: Vec3 = (0.03, 0.0, 0.01)
+#: Tilt beyond this (from upright) is a crash: the firmware's supervisor cuts at 60°.
+CRASH_TILT_RAD = math.radians(60.0)
+#: The paper's follow distance: 1.3 m in front of the subject (REFERENCE §5).
+FOLLOW_DISTANCE_M = 1.3
+IDENTITY_Q = (1.0, 0.0, 0.0, 0.0)
+
+
+@dataclass
+class FlightSummary:
+    scenario: str
+    seed: int
+    duration_s: float
+    wall_s: float
+    realtime_factor: float
+    messages: int
+    log: str | None
+    final_position_m: Vec3
+    crashed: bool
+
+
+class World:
+    def __init__(self, scenario: Scenario, log_path: str | Path | None = None,
+                 metadata: dict | None = None) -> None:
+        self.scenario = scenario
+        rngs = dict(zip(RNG_STREAMS, (np.random.default_rng(s) for s in
+                                      np.random.SeedSequence(scenario.seed).spawn(len(RNG_STREAMS)))))
+        step_ns = period_ns(scenario.physics_rate_hz)
+        self.clock = LockstepClock(step_ns)
+        self.params = AirframeParams()
+        self.airframe = Airframe(self.params, dt_s=step_ns / 1e9,
+                                 position=scenario.drone.position_m, yaw=scenario.drone.yaw_rad)
+        self.imu = Imu(scenario.sensors.imu, rngs["imu"])
+        self.flow = Flow(scenario.sensors.flow, rngs["flow"])
+        self.range = Range(scenario.sensors.range, rngs["range"])
+        self.subject = builtin_subject(scenario.subject.id)
+        self.behaviour = scenario.behaviour()
+        self.pilot = TestPilot(self.params)
+        self.pwm: tuple[int, int, int, int] = (0, 0, 0, 0)
+        self.crashed = False
+        self._truth: DroneTruth | None = None
+        self._imu_batch: list = []
+        self._mission_phase = "idle"
+        self._waypoint = -1
+        self.log: FlightLogWriter | None = None
+        if log_path is not None:
+            meta = {"scenario": scenario.to_dict(), "subject": scenario.subject.id,
+                    "model": "none", "seed": scenario.seed, **(metadata or {})}
+            self.log = FlightLogWriter(log_path, meta)
+        self._add_tasks()
+
+    # -- schedule ---------------------------------------------------------------------------
+
+    def _add_tasks(self) -> None:
+        s = self.scenario
+        add = self.clock.add_task
+        add("physics", self.clock.step_ns, self._physics)
+        add("control", period_ns(500), self._control)
+        add("mission", period_ns(100), self._mission)
+        add("flow", period_ns(s.sensors.flow.rate_hz), self._flow)
+        add("range", period_ns(s.sensors.range.rate_hz), self._range)
+        if self.log is not None:
+            add("truth log", period_ns(s.log.truth_rate_hz), self._log_truth)
+            add("scene log", period_ns(s.log.scene_rate_hz), self._log_scene)
+
+    def truth(self) -> DroneTruth:
+        """The drone's truth at the current tick (computed once per tick)."""
+        truth = self._truth
+        if truth is None or truth.t_ns != self.airframe.t_ns:
+            truth = self._truth = self.airframe.truth()
+        return truth
+
+    def t_rel_s(self, t_ns: int) -> float:
+        """Seconds since the CNN output was enabled (the behaviours' anchor)."""
+        return t_ns / 1e9 - self.scenario.mission.cnn_enable_s
+
+    # -- tasks ------------------------------------------------------------------------------
+
+    def _physics(self, t_ns: int) -> None:
+        self.airframe.step(self.pwm)
+        sample = self.imu.sample(t_ns, self.airframe.inertial())
+        if self.log is not None:
+            batch = self._imu_batch
+            batch.append(sample)
+            if len(batch) >= self.scenario.log.imu_batch:
+                self.log.write("/sensors/imu", t_ns, {
+                    "t_ns": [b.t_ns for b in batch], "gyro": [b.gyro for b in batch],
+                    "accel": [b.accel for b in batch]})
+                batch.clear()
+
+    def _control(self, t_ns: int) -> None:
+        truth = self.truth()
+        if not self.crashed and _tilt(truth) > CRASH_TILT_RAD:
+            self.crashed = True
+            self.pilot.armed = False
+            self._event(t_ns, schemas.LogLevel.ERROR, "crash: tilt beyond 60°, motors cut")
+        self.pwm = self.pilot.command(truth)
+
+    def _mission(self, t_ns: int) -> None:
+        m = self.scenario.mission
+        t = t_ns / 1e9
+        start = self.scenario.drone.position_m
+        hover = (start[0], start[1], start[2] + m.takeoff_height_m)
+        if self.crashed:
+            return
+        if m.land_s and t >= m.land_s:
+            if self._mission_phase != "land":
+                self._phase(t_ns, "land", "landing")
+            x, y, _ = self.truth().position
+            self.pilot.target = (x, y, start[2] - 0.05)
+            if self.truth().on_ground:
+                self.pilot.armed = False
+            return
+        if t < m.takeoff_s:
+            return
+        if self._mission_phase == "idle":
+            self.pilot.armed = True
+            self.pilot.target = hover
+            self.pilot.target_yaw = self.scenario.drone.yaw_rad
+            self._phase(t_ns, "takeoff", f"take-off to {m.takeoff_height_m:.2f} m")
+        if m.kind == "waypoints" and t >= m.cnn_enable_s:
+            index = min(int((t - m.cnn_enable_s) / m.waypoint_period_s), len(m.waypoints_m) - 1)
+            if index != self._waypoint:
+                self._waypoint = index
+                self.pilot.target = m.waypoints_m[index]
+                self._event(t_ns, schemas.LogLevel.INFO, f"waypoint {index}: {m.waypoints_m[index]}")
+        elif m.kind == "follow" and t >= m.cnn_enable_s:
+            if self._mission_phase != "follow":
+                self._phase(t_ns, "follow", "follow enabled (CNN output enabled)")
+            self.pilot.target, self.pilot.target_yaw = self._follow_target(t_ns)
+
+    def _follow_target(self, t_ns: int) -> tuple[Vec3, float]:
+        """1.3 m in front of the subject's head at eye level, facing it (truth-fed)."""
+        (hx, hy, hz), yaw = head_pose(self.subject, self.behaviour.at(self.t_rel_s(t_ns)))
+        target = (hx + FOLLOW_DISTANCE_M * math.cos(yaw), hy + FOLLOW_DISTANCE_M * math.sin(yaw), hz)
+        return target, math.atan2(hy - target[1], hx - target[0])
+
+    def _flow(self, t_ns: int) -> None:
+        truth = self.truth()
+        sample = self.flow.sample(t_ns, truth, truth.position[2], 1.0 / self.scenario.sensors.flow.rate_hz)
+        if sample is not None and self.log is not None:
+            self.log.write("/sensors/flow", t_ns, {"t_ns": t_ns, "dpixel_x": sample.dpixel_x,
+                                                    "dpixel_y": sample.dpixel_y, "dt_s": sample.dt_s})
+
+    def _range(self, t_ns: int) -> None:
+        truth = self.truth()
+        sample = self.range.sample(t_ns, truth, truth.position[2])
+        if self.log is not None:
+            self.log.write("/sensors/range", t_ns, {
+                "t_ns": t_ns, "distance_m": None if sample is None else sample.distance_m})
+
+    def _log_truth(self, t_ns: int) -> None:
+        log = self.log
+        truth = self.truth()
+        log.write("/truth/drone", t_ns, schemas.pose_in_frame(t_ns, "world", truth.position,
+                                                              truth.quaternion))
+        log.write("/tf", t_ns, schemas.frame_transform(t_ns, "world", "drone", truth.position,
+                                                       truth.quaternion))
+        head, yaw = head_pose(self.subject, self.behaviour.at(self.t_rel_s(t_ns)))
+        log.write("/truth/subject", t_ns, schemas.pose_in_frame(t_ns, "world", head, _yaw_q(yaw)))
+        log.write("/control/motors", t_ns, {"pwm": self.pwm, "thrust_n": truth.motor_thrust})
+        target = self.pilot.target
+        log.write("/control/setpoint", t_ns, {"mode": "position" if self.pilot.armed else "idle",
+                                              "position": target, "velocity": None,
+                                              "yaw": self.pilot.target_yaw, "yaw_rate": None})
+
+    def _log_scene(self, t_ns: int) -> None:
+        scene = scene_at(self.scenario.room, self.subject, self.behaviour, self.t_rel_s(t_ns))
+        self.log.write("/scene", t_ns, scene_update(scene, t_ns))
+        x, y, _ = scene.head_position
+        self.log.write("/tf", t_ns, schemas.frame_transform(t_ns, "world", "subject",
+                                                            (x, y, 0.0), _yaw_q(scene.head_yaw)))
+
+    # -- events -----------------------------------------------------------------------------
+
+    def _phase(self, t_ns: int, phase: str, message: str) -> None:
+        self._mission_phase = phase
+        self._event(t_ns, schemas.LogLevel.INFO, message)
+
+    def _event(self, t_ns: int, level: schemas.LogLevel, message: str) -> None:
+        if self.log is not None:
+            self.log.write("/events", t_ns, schemas.log_line(t_ns, level, message, "sitl"))
+
+    # -- running ----------------------------------------------------------------------------
+
+    def run(self, duration_s: float | None = None, realtime: bool = False) -> FlightSummary:
+        """Fly the scenario (or ``duration_s`` of it) and close the log, even on Ctrl-C."""
+        duration_s = self.scenario.duration_s if duration_s is None else duration_s
+        start = time.perf_counter()
+        try:
+            if self.log is not None:
+                t0 = self.clock.now_ns
+                self.log.write("/tf", t0, schemas.frame_transform(t0, "drone", "camera",
+                                                                  CAMERA_OFFSET_M, IDENTITY_Q))
+            self.clock.run_until(self.clock.now_ns + round(duration_s * 1e9), realtime=realtime)
+        finally:
+            if self.log is not None:
+                self.log.close()
+        wall = time.perf_counter() - start
+        truth = self.truth()
+        return FlightSummary(
+            scenario=self.scenario.name, seed=self.scenario.seed, duration_s=duration_s,
+            wall_s=wall, realtime_factor=duration_s / wall if wall > 0 else math.inf,
+            messages=self.log.messages_written if self.log is not None else 0,
+            log=str(self.log.path) if self.log is not None else None,
+            final_position_m=truth.position, crashed=self.crashed)
+
+
+def _tilt(truth: DroneTruth) -> float:
+    """Angle between body z and world z (rad)."""
+    w, x, y, z = truth.quaternion
+    return math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y))))
+
+
+def _yaw_q(yaw: float) -> tuple[float, float, float, float]:
+    return (math.cos(yaw / 2.0), 0.0, 0.0, math.sin(yaw / 2.0))
