@@ -244,6 +244,11 @@ class Airframe:
             raise RuntimeError("JSBSim run_ic failed")
 
     @property
+    def fdm(self) -> jsbsim.FGFDMExec:
+        """The JSBSim executive underneath (for benchmarks and debugging)."""
+        return self._fdm
+
+    @property
     def t_ns(self) -> int:
         """Simulated time (ns): steps taken x dt, exact, independent of JSBSim's float clock."""
         return self._steps * self._dt_ns

@@ -60,15 +60,19 @@ def scene_at(room: Room, subject: SubjectSpec, behaviour: Behaviour, t_rel_s: fl
     return Scene(t_rel_s, room, subject, pose, body(subject, pose))
 
 
-def scene_update(scene: Scene, t_ns: int) -> dict[str, Any]:
+def scene_update(scene: Scene, t_ns: int, *, room: bool = True) -> dict[str, Any]:
     """A ``foxglove.SceneUpdate`` message (JSON encoding) with two entities in frame
     ``world``: ``room`` (floor and walls as cubes) and ``subject`` (the body as spheres,
-    cylinders and cubes). `t_ns` is the simulated time of the message (ns, ≥ 0)."""
+    cylinders and cubes). `t_ns` is the simulated time of the message (ns, ≥ 0).
+
+    Entities live until replaced, so a log sends the static room once and then only the
+    subject (``room=False``), which halves the cost of every later update."""
     if t_ns < 0:
         raise ValueError(f"t_ns must be >= 0 (foxglove time is unsigned), got {t_ns}")
     stamp = {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000}
-    return {"deletions": [],
-            "entities": [_room_entity(scene.room, stamp), _subject_entity(scene, stamp)]}
+    entities = [_room_entity(scene.room, stamp)] if room else []
+    entities.append(_subject_entity(scene, stamp))
+    return {"deletions": [], "entities": entities}
 
 
 def _vec(v: Vec3) -> dict[str, float]:

@@ -16,7 +16,9 @@ scene log               10 Hz       /scene, world→subject transform
 ======================  ==========  ====================================================
 
 The pilot is :class:`sitl.testpilot.TestPilot` (truth-fed scaffolding) until ``flight/``
-lands. Randomness: one run seed; each component draws its own generator from
+lands. Without a pilot (``pilot=None``) there are no control and mission tasks: the motors
+hold the hover PWM, settled, so a drone started in the air hovers open-loop — what the
+benchmark uses to time physics, sensors and logging alone. Randomness: one run seed; each component draws its own generator from
 ``SeedSequence(seed).spawn(...)`` in the fixed order of :data:`RNG_STREAMS`, so adding a
 component at the end never changes the noise of the others.
 """
@@ -29,6 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
 from sitl import schemas
 from sitl.airframe import Airframe, AirframeParams
@@ -67,7 +70,7 @@ class FlightSummary:
 
 class World:
     def __init__(self, scenario: Scenario, log_path: str | Path | None = None,
-                 metadata: dict | None = None) -> None:
+                 metadata: dict | None = None, pilot: TestPilot | None | str = "test") -> None:
         self.scenario = scenario
         rngs = dict(zip(RNG_STREAMS, (np.random.default_rng(s) for s in
                                       np.random.SeedSequence(scenario.seed).spawn(len(RNG_STREAMS)))))
@@ -81,12 +84,17 @@ class World:
         self.range = Range(scenario.sensors.range, rngs["range"])
         self.subject = builtin_subject(scenario.subject.id)
         self.behaviour = scenario.behaviour()
-        self.pilot = TestPilot(self.params)
+        self.pilot = TestPilot(self.params) if pilot == "test" else pilot
         self.pwm: tuple[int, int, int, int] = (0, 0, 0, 0)
+        if self.pilot is None:
+            hover = self.airframe.hover_pwm()
+            self.pwm = (hover, hover, hover, hover)
+            self.airframe.settle_motors(self.pwm)
         self.crashed = False
         self._truth: DroneTruth | None = None
         self._imu_batch: list = []
         self._mission_phase = "idle"
+        self._room_logged = False
         self._waypoint = -1
         self.log: FlightLogWriter | None = None
         if log_path is not None:
@@ -101,13 +109,15 @@ class World:
         s = self.scenario
         add = self.clock.add_task
         add("physics", self.clock.step_ns, self._physics)
-        add("control", period_ns(500), self._control)
-        add("mission", period_ns(100), self._mission)
+        if self.pilot is not None:
+            add("control", period_ns(500), self._control)
+            add("mission", period_ns(100), self._mission)
         add("flow", period_ns(s.sensors.flow.rate_hz), self._flow)
         add("range", period_ns(s.sensors.range.rate_hz), self._range)
         if self.log is not None:
             add("truth log", period_ns(s.log.truth_rate_hz), self._log_truth)
-            add("scene log", period_ns(s.log.scene_rate_hz), self._log_scene)
+            add("scene log", period_ns(s.log.scene_rate_hz), self._log_scene,
+                first_ns=self.clock.step_ns)
 
     def truth(self) -> DroneTruth:
         """The drone's truth at the current tick (computed once per tick)."""
@@ -205,14 +215,17 @@ class World:
         head, yaw = head_pose(self.subject, self.behaviour.at(self.t_rel_s(t_ns)))
         log.write("/truth/subject", t_ns, schemas.pose_in_frame(t_ns, "world", head, _yaw_q(yaw)))
         log.write("/control/motors", t_ns, {"pwm": self.pwm, "thrust_n": truth.motor_thrust})
-        target = self.pilot.target
-        log.write("/control/setpoint", t_ns, {"mode": "position" if self.pilot.armed else "idle",
-                                              "position": target, "velocity": None,
-                                              "yaw": self.pilot.target_yaw, "yaw_rate": None})
+        pilot = self.pilot
+        if pilot is not None:
+            log.write("/control/setpoint", t_ns, {"mode": "position" if pilot.armed else "idle",
+                                                  "position": pilot.target, "velocity": None,
+                                                  "yaw": pilot.target_yaw, "yaw_rate": None})
 
     def _log_scene(self, t_ns: int) -> None:
         scene = scene_at(self.scenario.room, self.subject, self.behaviour, self.t_rel_s(t_ns))
-        self.log.write("/scene", t_ns, scene_update(scene, t_ns))
+        first = not self._room_logged
+        self._room_logged = True
+        self.log.write("/scene", t_ns, scene_update(scene, t_ns, room=first))
         x, y, _ = scene.head_position
         self.log.write("/tf", t_ns, schemas.frame_transform(t_ns, "world", "subject",
                                                             (x, y, 0.0), _yaw_q(scene.head_yaw)))
@@ -229,9 +242,14 @@ class World:
 
     # -- running ----------------------------------------------------------------------------
 
-    def run(self, duration_s: float | None = None, realtime: bool = False) -> FlightSummary:
-        """Fly the scenario (or ``duration_s`` of it) and close the log, even on Ctrl-C."""
+    def run(self, duration_s: float | None = None, realtime: bool = False,
+            progress: bool = False) -> FlightSummary:
+        """Fly the scenario (or ``duration_s`` of it) and close the log, even on Ctrl-C.
+        ``progress`` shows a bar of simulated seconds (on a terminal only)."""
         duration_s = self.scenario.duration_s if duration_s is None else duration_s
+        bar = tqdm(total=round(duration_s), unit="sim s", disable=not progress or None, leave=False)
+        if not bar.disable:
+            self.clock.add_task("progress", period_ns(1), lambda t: bar.update(1))
         start = time.perf_counter()
         try:
             if self.log is not None:
@@ -240,6 +258,7 @@ class World:
                                                                   CAMERA_OFFSET_M, IDENTITY_Q))
             self.clock.run_until(self.clock.now_ns + round(duration_s * 1e9), realtime=realtime)
         finally:
+            bar.close()
             if self.log is not None:
                 self.log.close()
         wall = time.perf_counter() - start

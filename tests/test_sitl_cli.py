@@ -1,0 +1,91 @@
+"""``sitl``: run, scenarios, bench, and bad input."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from tools.logreader import open_log
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def sitl(*args: str, cwd: Path = ROOT, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "sitl.cli", *args], capture_output=True,
+                          text=True, timeout=timeout, cwd=cwd)
+
+
+@pytest.mark.parametrize("command", [None, "run", "scenarios", "bench"])
+def test_help(command):
+    result = sitl(*([command] if command else []), "--help")
+    assert result.returncode == 0 and "usage: sitl" in result.stdout
+
+
+def test_run_hover_writes_the_log(tmp_path):
+    out = tmp_path / "hover.mcap"
+    result = sitl("run", "--scenario", "hover", "--duration", "3", "--out", str(out), "--json")
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(result.stdout)
+    assert summary["scenario"] == "hover" and summary["log"] == str(out)
+    assert abs(summary["final_position_m"][2] - 0.5) < 0.1
+    assert open_log(out).summary().message_count == summary["messages"]
+
+
+def test_run_subject_kneel_defaults_to_the_flights_folder(tmp_path):
+    result = sitl("run", "--subject", "kneel", "--duration", "2", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    logs = list((tmp_path / "flights").glob("*_kneel_s1.mcap"))
+    assert len(logs) == 1 and "x real time" in result.stdout
+
+
+def test_scenarios_lists_the_builtins():
+    result = sitl("scenarios", "--json")
+    names = {row["name"] for row in json.loads(result.stdout)}
+    assert {"hover", "waypoints", "stand", "kneel"} <= names
+
+
+def test_bench_reports_every_case():
+    result = sitl("bench", "--duration", "0.5", "--repeats", "1", "--json")
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    assert [row["case"] for row in report["rows"]][0] == "bare JSBSim loop"
+    assert len(report["rows"]) == 4 and report["target_realtime_factor"] == 50.0
+
+
+def test_ctrl_c_finishes_the_log_cleanly(tmp_path):
+    out = tmp_path / "long.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "sitl.cli", "run", "--scenario", "hover",
+                             "--duration", "600", "--realtime", "--out", str(out)], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 30
+    while (not out.exists() or out.stat().st_size < 2000) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130
+    assert "log kept" in err and "Traceback" not in err
+    log = open_log(out)
+    assert not log.summary().recovered and log.summary().message_count > 0
+
+
+def _clean_error(result, fragment):
+    assert result.returncode == 2
+    assert "Traceback" not in result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("sitl: error: ") and fragment in lines[0]
+
+
+def test_bad_input_is_one_line_and_exit_2(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[sensors.flow]\nnpix = -3\nbogus = 1\n")
+    _clean_error(sitl("run", "--scenario", str(bad)), "bogus: unknown key")
+    _clean_error(sitl("run", "--scenario", "nosuch"), "unknown scenario 'nosuch'")
+    _clean_error(sitl("run", "--scenario", "hover", "--duration", "-1"), "--duration")
+    _clean_error(sitl("run", "--scenario", "hover", "--subject-id", "7"), "--subject-id")
+    _clean_error(sitl("run", "--scenario", "hover", "--out", "/proc/nope/x.mcap"),
+                 "cannot write the log")
