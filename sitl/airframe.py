@@ -38,6 +38,7 @@ import jsbsim
 
 from sitl import units
 from sitl.motors import MotorParams, Motors
+from sitl.rotation import quat_from_euler
 from sitl.truth import DroneTruth, Inertial, Vec3
 
 # JSBSim root: the package's own data folder, never the jsbsim wheel's or the CWD.
@@ -289,7 +290,7 @@ class Airframe:
             t_ns=self._steps * self._dt_ns,
             position=position,
             velocity=velocity,
-            quaternion=_quat_from_euler(roll, pitch, yaw),
+            quaternion=quat_from_euler(roll, pitch, yaw),
             euler=(roll, pitch, yaw),
             body_rates=units.frd_to_flu((self._p(), self._q(), self._r())),
             specific_force=units.frd_to_flu((self._fx() * k, self._fy() * k, self._fz() * k)),
@@ -297,13 +298,3 @@ class Airframe:
             on_ground=any(w() != 0.0 for w in self._wow),
         )
 
-
-def _quat_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    """(w, x, y, z) of Rz(yaw)·Ry(pitch)·Rx(roll)."""
-    cr, sr = math.cos(roll / 2.0), math.sin(roll / 2.0)
-    cp, sp = math.cos(pitch / 2.0), math.sin(pitch / 2.0)
-    cy, sy = math.cos(yaw / 2.0), math.sin(yaw / 2.0)
-    return (cr * cp * cy + sr * sp * sy,
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy)

@@ -64,7 +64,12 @@ except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib  # type: ignore[no-redef]
 
 from link.wire import DEFAULT_BAUD, WireFaults
-from sitl.behaviour import BUILTIN_BEHAVIOURS, Behaviour, BehaviourError, builtin_behaviour
+from sitl.behaviour import (
+    BUILTIN_BEHAVIOURS,
+    Behaviour,
+    BehaviourError,
+    builtin_behaviour,
+)
 from sitl.config import ConfigError, from_dict, to_dict
 from sitl.room import Room
 from sitl.sensors import FlowConfig, ImuConfig, RangeConfig

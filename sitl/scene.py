@@ -16,6 +16,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+from sitl import schemas
 from sitl.behaviour import Behaviour
 from sitl.room import Room
 from sitl.subject import RGB, Body, Capsule, SubjectPose, SubjectSpec, body
@@ -69,33 +70,18 @@ def scene_update(scene: Scene, t_ns: int, *, room: bool = True) -> dict[str, Any
     subject (``room=False``), which halves the cost of every later update."""
     if t_ns < 0:
         raise ValueError(f"t_ns must be >= 0 (foxglove time is unsigned), got {t_ns}")
-    stamp = {"sec": t_ns // 1_000_000_000, "nsec": t_ns % 1_000_000_000}
-    entities = [_room_entity(scene.room, stamp)] if room else []
-    entities.append(_subject_entity(scene, stamp))
-    return {"deletions": [], "entities": entities}
+    entities = [_room_entity(scene.room, t_ns)] if room else []
+    entities.append(_subject_entity(scene, t_ns))
+    return schemas.scene_update(entities)
 
 
-def _vec(v: Vec3) -> dict[str, float]:
-    return {"x": v[0], "y": v[1], "z": v[2]}
-
-
-def _pose(position: Vec3, q: Quat) -> dict[str, Any]:
-    return {"position": _vec(position),
-            "orientation": {"x": q[1], "y": q[2], "z": q[3], "w": q[0]}}
-
-
-def _color(rgb: RGB, a: float = 1.0) -> dict[str, float]:
-    return {"r": rgb[0], "g": rgb[1], "b": rgb[2], "a": a}
-
-
-def _cube(centre: Vec3, size: Vec3, q: Quat, rgb: RGB, a: float = 1.0) -> dict[str, Any]:
-    return {"pose": _pose(centre, q), "size": _vec(size), "color": _color(rgb, a)}
+def _rgba(rgb: RGB, a: float = 1.0) -> tuple[float, float, float, float]:
+    return (rgb[0], rgb[1], rgb[2], a)
 
 
 def _sphere(centre: Vec3, radii: Vec3, q: Quat, rgb: RGB) -> dict[str, Any]:
     # SpherePrimitive.size is the diameter along each axis, so it also draws ellipsoids.
-    return {"pose": _pose(centre, q), "size": _vec((2 * radii[0], 2 * radii[1], 2 * radii[2])),
-            "color": _color(rgb)}
+    return schemas.sphere(centre, q, (2 * radii[0], 2 * radii[1], 2 * radii[2]), _rgba(rgb))
 
 
 def _cylinder(k: Capsule) -> dict[str, Any]:
@@ -110,47 +96,36 @@ def _cylinder(k: Capsule) -> dict[str, Any]:
     q: Quat = (w / n, x / n, y / n, 0.0) if n > 1e-9 else (0.0, 1.0, 0.0, 0.0)
     r = max(k.radius_a, k.radius_b)
     centre = ((k.a[0] + k.b[0]) / 2, (k.a[1] + k.b[1]) / 2, (k.a[2] + k.b[2]) / 2)
-    return {"pose": _pose(centre, q), "size": _vec((2 * r, 2 * r, length)),
-            "bottom_scale": k.radius_a / r, "top_scale": k.radius_b / r,
-            "color": _color(k.rgb)}
+    return schemas.cylinder(centre, q, (2 * r, 2 * r, length), _rgba(k.rgb),
+                            bottom_scale=k.radius_a / r, top_scale=k.radius_b / r)
 
 
-def _entity(stamp: dict[str, int], entity_id: str, metadata: list[dict[str, str]],
-            cubes: list[dict[str, Any]], spheres: list[dict[str, Any]],
-            cylinders: list[dict[str, Any]]) -> dict[str, Any]:
-    return {"timestamp": stamp, "frame_id": "world", "id": entity_id,
-            "lifetime": {"sec": 0, "nsec": 0},  # zero: stays until replaced
-            "frame_locked": False, "metadata": metadata, "arrows": [], "cubes": cubes,
-            "spheres": spheres, "cylinders": cylinders, "lines": [], "triangles": [],
-            "texts": [], "models": []}
+def _grey(g: float, a: float = 1.0) -> tuple[float, float, float, float]:
+    return (g, g, g, a)
 
 
-def _grey(g: float) -> RGB:
-    return (g, g, g)
-
-
-def _room_entity(room: Room, stamp: dict[str, int]) -> dict[str, Any]:
+def _room_entity(room: Room, t_ns: int) -> dict[str, Any]:
     x0, y0, sx, sy, h = (room.origin_x_m, room.origin_y_m, room.size_x_m, room.size_y_m,
                          room.height_m)
     cx, cy, t = x0 + sx / 2, y0 + sy / 2, _SLAB_M
-    cubes = [_cube((cx, cy, -t / 2), (sx, sy, t), _IDENTITY, _grey(room.floor.grey))]
+    cubes = [schemas.cube((cx, cy, -t / 2), _IDENTITY, (sx, sy, t), _grey(room.floor.grey))]
     for (centre, size), look in zip(
             (((x0 - t / 2, cy, h / 2), (t, sy, h)), ((x0 + sx + t / 2, cy, h / 2), (t, sy, h)),
              ((cx, y0 - t / 2, h / 2), (sx, t, h)), ((cx, y0 + sy + t / 2, h / 2), (sx, t, h))),
             room.walls, strict=True):
-        cubes.append(_cube(centre, size, _IDENTITY, _grey(look.grey), _WALL_ALPHA))
-    metadata = [{"key": "size_m", "value": f"{sx} x {sy} x {h}"}]
-    return _entity(stamp, "room", metadata, cubes, [], [])
+        cubes.append(schemas.cube(centre, _IDENTITY, size, _grey(look.grey, _WALL_ALPHA)))
+    return schemas.scene_entity(t_ns, "world", "room", cubes=cubes,
+                                metadata={"size_m": f"{sx} x {sy} x {h}"})
 
 
-def _subject_entity(scene: Scene, stamp: dict[str, int]) -> dict[str, Any]:
+def _subject_entity(scene: Scene, t_ns: int) -> dict[str, Any]:
     b = scene.body
     spheres = [_sphere(e.centre, e.radii, e.orientation, e.rgb) for e in b.ellipsoids]
     for k in b.capsules:  # the round ends of each tapered capsule
         spheres.append(_sphere(k.a, (k.radius_a,) * 3, _IDENTITY, k.rgb))
         spheres.append(_sphere(k.b, (k.radius_b,) * 3, _IDENTITY, k.rgb))
-    metadata = [{"key": "subject_id", "value": str(scene.subject.id)},
-                {"key": "posture", "value": f"{scene.pose.posture:.3f}"}]
-    return _entity(stamp, "subject", metadata,
-                   [_cube(o.centre, o.size, o.orientation, o.rgb) for o in b.boxes],
-                   spheres, [_cylinder(k) for k in b.capsules])
+    return schemas.scene_entity(
+        t_ns, "world", "subject",
+        cubes=[schemas.cube(o.centre, o.orientation, o.size, _rgba(o.rgb)) for o in b.boxes],
+        spheres=spheres, cylinders=[_cylinder(k) for k in b.capsules],
+        metadata={"subject_id": str(scene.subject.id), "posture": f"{scene.pose.posture:.3f}"})

@@ -20,7 +20,7 @@ The helpers at the end build the Foxglove dicts from SI tuples; quaternions come
 from __future__ import annotations
 
 import json
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from enum import IntEnum
 from typing import Any
 
@@ -499,11 +499,13 @@ def scene_entity(t_ns: int, frame_id: str, entity_id: str, *,
                  cubes: Sequence[dict[str, Any]] = (),
                  spheres: Sequence[dict[str, Any]] = (),
                  cylinders: Sequence[dict[str, Any]] = (),
-                 frame_locked: bool = False) -> dict[str, Any]:
+                 frame_locked: bool = False,
+                 metadata: Mapping[str, str] | None = None) -> dict[str, Any]:
     """A ``foxglove.SceneEntity`` that lives until replaced, with every field Foxglove
     requires (the unused primitive lists empty)."""
     return {"timestamp": timestamp(t_ns), "frame_id": frame_id, "id": entity_id,
-            "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": frame_locked, "metadata": [],
+            "lifetime": {"sec": 0, "nsec": 0}, "frame_locked": frame_locked,
+            "metadata": [{"key": k, "value": v} for k, v in (metadata or {}).items()],
             "arrows": [], "cubes": list(cubes), "spheres": list(spheres),
             "cylinders": list(cylinders), "lines": [], "triangles": [], "texts": [],
             "models": []}

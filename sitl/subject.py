@@ -25,6 +25,7 @@ import functools
 import math
 from dataclasses import dataclass
 
+from sitl.rotation import quat_to_matrix
 from sitl.truth import Quat, Vec3
 
 RGB = tuple[float, float, float]
@@ -210,14 +211,6 @@ class Body:
     capsules: tuple[Capsule, ...]       # neck, arms, hands, legs
     head_position: Vec3                 # head centre, world (m)
     head_yaw: float                     # facing yaw, world (rad)
-
-
-def quat_to_matrix(q: Quat) -> tuple[Vec3, Vec3, Vec3]:
-    """Rotation matrix (rows) of a unit quaternion (w, x, y, z)."""
-    w, x, y, z = q
-    return ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
-            (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
-            (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
 
 
 def _swing(angle: float, length: float) -> tuple[float, float]:

@@ -37,6 +37,7 @@ from sitl import schemas
 from sitl.airframe import Airframe, AirframeParams
 from sitl.clock import LockstepClock, period_ns
 from sitl.flightlog import FlightLogWriter
+from sitl.rotation import tilt, yaw_quat
 from sitl.scenario import Scenario
 from sitl.scene import scene_at, scene_update
 from sitl.sensors import Flow, Imu, Range
@@ -146,7 +147,7 @@ class World:
 
     def _control(self, t_ns: int) -> None:
         truth = self.truth()
-        if not self.crashed and _tilt(truth) > CRASH_TILT_RAD:
+        if not self.crashed and tilt(truth.quaternion) > CRASH_TILT_RAD:
             self.crashed = True
             self.pilot.armed = False
             self._event(t_ns, schemas.LogLevel.ERROR, "crash: tilt beyond 60°, motors cut")
@@ -213,7 +214,7 @@ class World:
         log.write("/tf", t_ns, schemas.frame_transform(t_ns, "world", "drone", truth.position,
                                                        truth.quaternion))
         head, yaw = head_pose(self.subject, self.behaviour.at(self.t_rel_s(t_ns)))
-        log.write("/truth/subject", t_ns, schemas.pose_in_frame(t_ns, "world", head, _yaw_q(yaw)))
+        log.write("/truth/subject", t_ns, schemas.pose_in_frame(t_ns, "world", head, yaw_quat(yaw)))
         log.write("/control/motors", t_ns, {"pwm": self.pwm, "thrust_n": truth.motor_thrust})
         pilot = self.pilot
         if pilot is not None:
@@ -228,7 +229,7 @@ class World:
         self.log.write("/scene", t_ns, scene_update(scene, t_ns, room=first))
         x, y, _ = scene.head_position
         self.log.write("/tf", t_ns, schemas.frame_transform(t_ns, "world", "subject",
-                                                            (x, y, 0.0), _yaw_q(scene.head_yaw)))
+                                                            (x, y, 0.0), yaw_quat(scene.head_yaw)))
 
     # -- events -----------------------------------------------------------------------------
 
@@ -269,13 +270,3 @@ class World:
             messages=self.log.messages_written if self.log is not None else 0,
             log=str(self.log.path) if self.log is not None else None,
             final_position_m=truth.position, crashed=self.crashed)
-
-
-def _tilt(truth: DroneTruth) -> float:
-    """Angle between body z and world z (rad)."""
-    w, x, y, z = truth.quaternion
-    return math.acos(max(-1.0, min(1.0, 1.0 - 2.0 * (x * x + y * y))))
-
-
-def _yaw_q(yaw: float) -> tuple[float, float, float, float]:
-    return (math.cos(yaw / 2.0), 0.0, 0.0, math.sin(yaw / 2.0))

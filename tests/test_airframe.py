@@ -26,6 +26,7 @@ import sitl
 from sitl import units
 from sitl.airframe import Airframe, AirframeParams
 from sitl.motors import PWM_MAX, MotorParams, Motors
+from sitl.rotation import quat_from_euler
 
 G0 = 9.80665
 DT = 0.001
@@ -89,19 +90,11 @@ def test_euler_conversion_is_the_frame_turn():
     """R_world(converted angles) = T · R_ned(angles) · T with T = diag(1, -1, -1)."""
     phi, theta, psi = 0.3, -0.2, 2.5
     t = np.diag([1.0, -1.0, -1.0])
-    r_ned = _matrix(_quat(phi, theta, psi))
-    r_world = _matrix(_quat(*units.euler_ned_to_world(phi, theta, psi)))
+    r_ned = _matrix(quat_from_euler(phi, theta, psi))
+    r_world = _matrix(quat_from_euler(*units.euler_ned_to_world(phi, theta, psi)))
     assert r_world == pytest.approx(t @ r_ned @ t, abs=1e-15)
     assert units.euler_world_to_ned(*units.euler_ned_to_world(phi, theta, psi)) == (
         phi, theta, psi)
-
-
-def _quat(roll, pitch, yaw):
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
 
 
 def _matrix(q):
@@ -344,7 +337,7 @@ def test_truth_frames_are_consistent():
         accel = (np.asarray(after.velocity) - np.asarray(before.velocity)) / DT
         predicted = _rotate(before.quaternion, before.specific_force) - (0.0, 0.0, G0)
         assert accel == pytest.approx(predicted, abs=0.02)
-        assert after.quaternion == pytest.approx(_quat(*after.euler), abs=1e-12)
+        assert after.quaternion == pytest.approx(quat_from_euler(*after.euler), abs=1e-12)
         before = after
     assert min(abs(a) for a in before.euler) > 0.01  # really tilted and turned
 

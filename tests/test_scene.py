@@ -9,6 +9,7 @@ import pytest
 
 from sitl.behaviour import Behaviour, BehaviourError, builtin_behaviour
 from sitl.room import SURFACE_NAMES, Room
+from sitl.rotation import quat_to_matrix
 from sitl.scene import scene_at, scene_update
 from sitl.subject import (
     BUILTIN_SUBJECT_IDS,
@@ -17,7 +18,6 @@ from sitl.subject import (
     body,
     builtin_subject,
     head_pose,
-    quat_to_matrix,
 )
 
 POSTURES = [i / 20 for i in range(21)]

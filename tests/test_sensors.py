@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from sitl.config import ConfigError, from_dict
+from sitl.rotation import quat_from_euler
 from sitl.sensors import (
     Flow,
     FlowConfig,
@@ -37,15 +38,6 @@ K_FLOW = 4.883221251778888
 
 def rng(seed):
     return np.random.default_rng(seed)
-
-
-def quat_from_euler(roll, pitch, yaw):
-    """ZYX body→world quaternion (w, x, y, z); positive pitch puts the nose down."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
 
 
 def truth(euler=(0.0, 0.0, 0.0), velocity=(0.0, 0.0, 0.0), rates=(0.0, 0.0, 0.0), z=1.0):
