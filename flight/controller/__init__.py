@@ -1,0 +1,1 @@
+"""The Crazyflie's cascaded PID controller: position → velocity → attitude → rate."""

@@ -1,0 +1,96 @@
+"""The typed messages between the STM32 app's modules (the firmware's stabilizer_types.h).
+
+Frames and units everywhere in ``flight/``: SI, radians; ``world`` z up (x along the
+initial heading), ``body`` x forward, y left, z up; Euler angles ZYX, REP-103: positive
+roll puts the right side down, positive pitch puts the nose down, positive yaw turns
+counter-clockwise seen from above. Times are integer ns of the STM32's clock.
+
+``flight/`` never imports ``sitl/``: the world converts its sensor samples into these.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+Vec3 = tuple[float, float, float]
+Quat = tuple[float, float, float, float]  # (w, x, y, z), rotates body vectors into world
+
+
+@dataclass(frozen=True, slots=True)
+class ImuReading:
+    """One raw BMI088 sample as the STM32 reads it (no low-pass yet)."""
+
+    t_ns: int
+    gyro: Vec3   # rad/s, body
+    accel: Vec3  # m/s², body: specific force, +9.81 on z at rest
+
+
+@dataclass(frozen=True, slots=True)
+class FlowReading:
+    """PMW3901 motion counts over ``dt_s``, as the flow-deck driver hands them on:
+    raw counts, 10 per model pixel (the firmware scales by FLOW_RESOLUTION = 0.1).
+    Forward/left motion over the floor gives positive counts (``sitl.sensors.flow``)."""
+
+    t_ns: int
+    dpixel_x: float
+    dpixel_y: float
+    dt_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class RangeReading:
+    """VL53L1x distance along the (tilted) downward sensor axis."""
+
+    t_ns: int
+    distance_m: float
+
+
+@dataclass(frozen=True, slots=True)
+class StateEstimate:
+    """The estimator's output."""
+
+    t_ns: int
+    position: Vec3        # world, m
+    velocity: Vec3        # world, m/s
+    quaternion: Quat
+    euler: Vec3           # roll, pitch, yaw (rad)
+    body_rates: Vec3      # filtered gyro, rad/s, body
+    position_var: Vec3    # m²
+    velocity_var: Vec3    # (m/s)², of the world velocity
+    attitude_var: Vec3    # rad², roll/pitch/yaw error
+
+
+@dataclass(frozen=True, slots=True)
+class Setpoint:
+    """What the commander asks of the controller.
+
+    ``position`` only: hold that position. ``velocity`` only: fly that velocity.
+    Both: track the position with the velocity as feed-forward. A ``None`` axis set
+    (per component) leaves that axis to the other mode; ``yaw`` (rad) or ``yaw_rate``
+    (rad/s) — exactly one is used, yaw if given.
+    """
+
+    t_ns: int
+    position: Vec3 | None = None   # world, m
+    velocity: Vec3 | None = None   # world, m/s
+    yaw: float | None = None
+    yaw_rate: float | None = None
+    armed: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class Control:
+    """The controller's output in the mixer's raw units (the firmware's control_t):
+    ``thrust`` 0..65535 PWM-equivalent, ``roll``/``pitch``/``yaw`` differential PWM that
+    the legacy mixer adds and subtracts (REFERENCE §4): +roll lowers the right side,
+    +pitch raises the nose, +yaw turns clockwise."""
+
+    thrust: float
+    roll: float
+    pitch: float
+    yaw: float
+
+
+@dataclass(frozen=True, slots=True)
+class MotorCommand:
+    pwm: tuple[int, int, int, int]  # M1..M4, 0..65535
