@@ -7,6 +7,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
+from mcap.reader import make_reader
 
 from sitl.config import ConfigError
 from sitl.scenario import builtin_scenarios, load_scenario, parse_scenario
@@ -54,6 +55,12 @@ def test_hover_flies_and_holds_half_a_metre(tmp_path):
     assert s.topics["/sensors/range"].message_count == 240
     metadata = log.metadata()["statefly"]
     assert {"scenario", "subject", "model", "seed", "statefly_version"} <= set(metadata)
+    # Any MCAP reader opens it: the mcap library's own, without our recovering reader.
+    with out.open("rb") as f:
+        reader = make_reader(f)
+        stock = reader.get_summary()
+        assert {c.topic for c in stock.channels.values()} == WORLD_TOPICS
+        assert sum(1 for _ in reader.iter_messages()) == s.message_count
 
 
 def test_kneel_follow_tracks_the_subject_down(tmp_path):
