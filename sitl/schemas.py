@@ -371,12 +371,20 @@ LINK_BYTES = _obj("statefly.LinkBytes", "Raw UART bytes as delivered: a logic-an
                          "arrival time of the last byte of each chunk"),
 })
 
+DRONE_STATE = _obj("statefly.DroneState", "The rest of the drone's true state (the mocap's twist)", {
+    "velocity": _vec3("velocity in world (m/s)"),
+    "body_rates": _vec3("angular rates about body x, y, z (rad/s)"),
+    "euler": _vec3("roll, pitch, yaw (rad), ZYX, REP-103: positive pitch = nose down"),
+    "specific_force": _vec3("non-gravitational acceleration, body (m/s²)"),
+    "on_ground": _boolean("a foot touches the floor"),
+})
+
 #: Schema name → schema.
 SCHEMAS: dict[str, JsonSchema] = {
     schema["title"]: {"$schema": SCHEMA_DIALECT, **schema}
     for schema in (FRAME_TRANSFORM, POSE_IN_FRAME, SCENE_UPDATE, LOG, RAW_IMAGE, IMU_BATCH,
                    FLOW_SAMPLE, RANGE_SAMPLE, ESTIMATOR_STATE, SETPOINT, MOTORS,
-                   POSE_PREDICTION, POSE_TRUTH, LINK_STATS, LINK_BYTES)
+                   POSE_PREDICTION, POSE_TRUTH, LINK_STATS, LINK_BYTES, DRONE_STATE)
 }
 
 #: Topic → schema name: the contract of DESIGN.md ("Topic names"), documented in
@@ -385,6 +393,7 @@ TOPICS: dict[str, str] = {
     "/tf": "foxglove.FrameTransform",
     "/truth/drone": "foxglove.PoseInFrame",
     "/truth/subject": "foxglove.PoseInFrame",
+    "/truth/state": "statefly.DroneState",
     "/scene": "foxglove.SceneUpdate",
     "/sensors/imu": "statefly.ImuBatch",
     "/sensors/flow": "statefly.FlowSample",

@@ -11,14 +11,17 @@ control                 500 Hz      the pilot turns the state into motor PWM
 mission                 100 Hz      the mission's setpoint and its events
 flow                    100 Hz      optical-flow sample
 range                   40 Hz       ToF sample
-truth log               100 Hz      /truth/drone, /truth/subject, /tf, /control/*
-scene log               10 Hz       /scene, world→subject transform
+truth log               100 Hz      /truth/*, /tf (world→drone), /control/*
+scene log               10 Hz       /scene and world→subject when the person moved
+                                    (else once a second)
 ======================  ==========  ====================================================
 
 The pilot is :class:`sitl.testpilot.TestPilot` (truth-fed scaffolding) until ``flight/``
 lands. Without a pilot (``pilot=None``) there are no control and mission tasks: the motors
 hold the hover PWM, settled, so a drone started in the air hovers open-loop — what the
-benchmark uses to time physics, sensors and logging alone. Randomness: one run seed; each component draws its own generator from
+benchmark uses to time physics, sensors and logging alone.
+
+Randomness: one run seed; each component draws its own generator from
 ``SeedSequence(seed).spawn(...)`` in the fixed order of :data:`RNG_STREAMS`, so adding a
 component at the end never changes the noise of the others.
 """
@@ -54,6 +57,8 @@ CRASH_TILT_RAD = math.radians(60.0)
 #: The paper's follow distance: 1.3 m in front of the subject (REFERENCE §5).
 FOLLOW_DISTANCE_M = 1.3
 IDENTITY_Q = (1.0, 0.0, 0.0, 0.0)
+#: /scene is sent when the person moves, and at least this often (ns).
+SCENE_REFRESH_NS = 1_000_000_000
 
 
 @dataclass
@@ -96,6 +101,8 @@ class World:
         self._imu_batch: list = []
         self._mission_phase = "idle"
         self._room_logged = False
+        self._scene_pose = None
+        self._scene_refresh_ns = 0
         self._waypoint = -1
         self.log: FlightLogWriter | None = None
         if log_path is not None:
@@ -211,6 +218,9 @@ class World:
         truth = self.truth()
         log.write("/truth/drone", t_ns, schemas.pose_in_frame(t_ns, "world", truth.position,
                                                               truth.quaternion))
+        log.write("/truth/state", t_ns, {
+            "velocity": truth.velocity, "body_rates": truth.body_rates, "euler": truth.euler,
+            "specific_force": truth.specific_force, "on_ground": truth.on_ground})
         log.write("/tf", t_ns, schemas.frame_transform(t_ns, "world", "drone", truth.position,
                                                        truth.quaternion))
         head, yaw = head_pose(self.subject, self.behaviour.at(self.t_rel_s(t_ns)))
@@ -223,6 +233,13 @@ class World:
                                                   "yaw": pilot.target_yaw, "yaw_rate": None})
 
     def _log_scene(self, t_ns: int) -> None:
+        # Entities persist until replaced: the person is re-sent when it moved, and once a
+        # second anyway so that a viewer opening the log mid-way soon has it.
+        pose = self.behaviour.at(self.t_rel_s(t_ns))
+        if pose == self._scene_pose and t_ns < self._scene_refresh_ns:
+            return
+        self._scene_pose = pose
+        self._scene_refresh_ns = t_ns + SCENE_REFRESH_NS
         scene = scene_at(self.scenario.room, self.subject, self.behaviour, self.t_rel_s(t_ns))
         first = not self._room_logged
         self._room_logged = True

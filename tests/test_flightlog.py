@@ -39,6 +39,9 @@ def _stats(frames: int) -> dict[str, Any]:
 SAMPLES: dict[str, dict[str, Any]] = {
     "/tf": schemas.frame_transform(T0, "world", "drone", (0.1, -0.2, 1.0), Q0),
     "/truth/drone": schemas.pose_in_frame(T0, "world", (0.1, -0.2, 1.0), Q0),
+    "/truth/state": {"velocity": (0.5, 0.0, -0.1), "body_rates": (0.0, 0.1, 0.0),
+                     "euler": (0.0, 0.05, 1.0), "specific_force": (0.0, 0.0, 9.81),
+                     "on_ground": False},
     "/truth/subject": schemas.pose_in_frame(T0, "world", (2.0, 0.0, 1.7),
                                             (0.0, 0.0, 0.0, 1.0)),
     "/scene": schemas.scene_update([schemas.scene_entity(

@@ -17,7 +17,7 @@ from tools.logreader import open_log
 
 ROOT = Path(__file__).resolve().parent.parent
 #: Topics the world itself writes (the flight stack and perception add the others).
-WORLD_TOPICS = {"/tf", "/truth/drone", "/truth/subject", "/scene", "/sensors/imu",
+WORLD_TOPICS = {"/tf", "/truth/drone", "/truth/state", "/truth/subject", "/scene", "/sensors/imu",
                 "/sensors/flow", "/sensors/range", "/control/setpoint", "/control/motors",
                 "/events"}
 
