@@ -1431,13 +1431,13 @@ class MAVLink(object):
 
         time_usec                 : STM32 timestamp of the state sample. [us] (type:uint64_t)
         roll                      : Roll angle (body x, right-handed). [rad] (type:float)
-        pitch                     : Pitch angle (body y). [rad] (type:float)
+        pitch                     : Pitch angle (body y; REP-103: positive puts the nose down). [rad] (type:float)
         yaw                       : Yaw angle (world z up). [rad] (type:float)
         rollspeed                 : Body rate about x. [rad/s] (type:float)
         pitchspeed                : Body rate about y. [rad/s] (type:float)
         yawspeed                  : Body rate about z. [rad/s] (type:float)
-        vx                        : Velocity along body x. [m/s] (type:float)
-        vy                        : Velocity along body y. [m/s] (type:float)
+        vx                        : Velocity forward, in the yaw-aligned (level) body frame. [m/s] (type:float)
+        vy                        : Velocity left, in the yaw-aligned (level) body frame. [m/s] (type:float)
         vz                        : Velocity along world z. [m/s] (type:float)
 
         """
@@ -1450,13 +1450,13 @@ class MAVLink(object):
 
         time_usec                 : STM32 timestamp of the state sample. [us] (type:uint64_t)
         roll                      : Roll angle (body x, right-handed). [rad] (type:float)
-        pitch                     : Pitch angle (body y). [rad] (type:float)
+        pitch                     : Pitch angle (body y; REP-103: positive puts the nose down). [rad] (type:float)
         yaw                       : Yaw angle (world z up). [rad] (type:float)
         rollspeed                 : Body rate about x. [rad/s] (type:float)
         pitchspeed                : Body rate about y. [rad/s] (type:float)
         yawspeed                  : Body rate about z. [rad/s] (type:float)
-        vx                        : Velocity along body x. [m/s] (type:float)
-        vy                        : Velocity along body y. [m/s] (type:float)
+        vx                        : Velocity forward, in the yaw-aligned (level) body frame. [m/s] (type:float)
+        vy                        : Velocity left, in the yaw-aligned (level) body frame. [m/s] (type:float)
         vz                        : Velocity along world z. [m/s] (type:float)
 
         """

@@ -26,13 +26,13 @@
       <description>Estimated drone state, STM32 to GAP8, 100 Hz. Attitude is the estimator's, never the truth.</description>
       <field type="uint64_t" name="time_usec" units="us">STM32 timestamp of the state sample.</field>
       <field type="float" name="roll" units="rad">Roll angle (body x, right-handed).</field>
-      <field type="float" name="pitch" units="rad">Pitch angle (body y).</field>
+      <field type="float" name="pitch" units="rad">Pitch angle (body y; REP-103: positive puts the nose down).</field>
       <field type="float" name="yaw" units="rad">Yaw angle (world z up).</field>
       <field type="float" name="rollspeed" units="rad/s">Body rate about x.</field>
       <field type="float" name="pitchspeed" units="rad/s">Body rate about y.</field>
       <field type="float" name="yawspeed" units="rad/s">Body rate about z.</field>
-      <field type="float" name="vx" units="m/s">Velocity along body x.</field>
-      <field type="float" name="vy" units="m/s">Velocity along body y.</field>
+      <field type="float" name="vx" units="m/s">Velocity forward, in the yaw-aligned (level) body frame.</field>
+      <field type="float" name="vy" units="m/s">Velocity left, in the yaw-aligned (level) body frame.</field>
       <field type="float" name="vz" units="m/s">Velocity along world z.</field>
     </message>
     <message id="53001" name="STATEFLY_SUBJECT_POSE">
