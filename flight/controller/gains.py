@@ -62,7 +62,9 @@ class ControllerGains:
     #: Raw thrust at zero velocity-loop output (firmware thrustBase) and its floor.
     thrust_base: float = 36000.0
     thrust_min: float = 20000.0
-    #: Rate loops' derivative low-pass (firmware optional 20 Hz filter on D).
+    #: Rate loops' derivative low-pass: REFERENCE §5's optional 20 Hz filter on D. (The
+    #: CF2 firmware leaves the rate-loop D filter off by default, 30 Hz when enabled; on
+    #: this airframe the step responses are the same with it on or off.)
     rate_d_filter_hz: float = 20.0
     attitude_rate_hz: float = 500.0
     position_rate_hz: float = 100.0
