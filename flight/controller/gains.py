@@ -62,9 +62,11 @@ class ControllerGains:
     #: Raw thrust at zero velocity-loop output (firmware thrustBase) and its floor.
     thrust_base: float = 36000.0
     thrust_min: float = 20000.0
-    #: Rate loops' derivative low-pass: REFERENCE §5's optional 20 Hz filter on D. (The
-    #: CF2 firmware leaves the rate-loop D filter off by default, 30 Hz when enabled; on
-    #: this airframe the step responses are the same with it on or off.)
-    rate_d_filter_hz: float = 20.0
+    #: Rate loops' derivative low-pass (Hz; 0 = off). Off, as in the CF2 firmware
+    #: (ATTITUDE_RATE_LPF_ENABLE false; 30 Hz when enabled). REFERENCE §5's 20 Hz D filter
+    #: belongs to the position/velocity loops, whose kd is 0. ``tools.loops`` shows why it
+    #: matters: a 20 Hz 2nd-order filter costs ~50° at the ~110 rad/s rate crossover and
+    #: leaves the roll/pitch rate loops with negative margins.
+    rate_d_filter_hz: float = 0.0
     attitude_rate_hz: float = 500.0
     position_rate_hz: float = 100.0
