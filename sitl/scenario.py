@@ -43,6 +43,11 @@ Schema (every table and key optional; defaults are the Crazyflie's and the paper
     cuts_s = [[8.0, 10.0]]         # windows in which the wire is cut, simulated seconds
     extra_latency_ms = 0.0
 
+    [flight]
+    pilot = "flight"               # "flight": the STM32 stack on its sensors; "test": the
+                                   # truth-fed test pilot (scaffolding for sitl's own tests)
+    estimator = "kalman"           # or "mahony" (attitude only: no x/y hold)
+
     [log]
     truth_rate_hz = 100.0          # /truth/*, /tf, /control/motors
     scene_rate_hz = 10.0           # /scene (the person moves; the room is sent each time)
@@ -146,6 +151,13 @@ class LinkSetup:
 
 
 @dataclass(frozen=True)
+class FlightSetup:
+    #: Who flies: the ``flight/`` stack on its sensors, or the truth-fed test pilot.
+    pilot: Literal["flight", "test"] = "flight"
+    estimator: Literal["kalman", "mahony"] = "kalman"
+
+
+@dataclass(frozen=True)
 class LogSetup:
     truth_rate_hz: float = 100.0
     scene_rate_hz: float = 10.0
@@ -171,6 +183,7 @@ class Scenario:
     mission: Mission = field(default_factory=Mission)
     sensors: Sensors = field(default_factory=Sensors)
     link: LinkSetup = field(default_factory=LinkSetup)
+    flight: FlightSetup = field(default_factory=FlightSetup)
     log: LogSetup = field(default_factory=LogSetup)
     #: Where the scenario came from (for relative behaviour paths); not a TOML key.
     source: str = field(default="", compare=False)

@@ -36,14 +36,19 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from link.endpoint import Endpoint
+from link.ids import GAP8_COMPONENT, SYSTEM_ID
+from link.wire import SimWire
 from sitl import schemas
 from sitl.airframe import Airframe, AirframeParams
 from sitl.clock import LockstepClock, period_ns
 from sitl.flightlog import FlightLogWriter
+from sitl.oracle import OracleGap8
 from sitl.rotation import tilt, yaw_quat
 from sitl.scenario import Scenario
 from sitl.scene import scene_at, scene_update
 from sitl.sensors import Flow, Imu, Range
+from sitl.stm32 import SIM_EPOCH_UNIX_NS, Stm32
 from sitl.subject import builtin_subject, head_pose
 from sitl.testpilot import TestPilot
 from sitl.truth import DroneTruth, Vec3
@@ -57,6 +62,10 @@ CRASH_TILT_RAD = math.radians(60.0)
 #: The paper's follow distance: 1.3 m in front of the subject (REFERENCE §5).
 FOLLOW_DISTANCE_M = 1.3
 IDENTITY_Q = (1.0, 0.0, 0.0, 0.0)
+#: Camera frames: the GAP8 runs at 48 frames/s, limited by its 20.8 ms inference.
+CAMERA_RATE_HZ = 48.0
+#: /link/raw and /link/stats.
+LINK_LOG_HZ = 10.0
 #: /scene is sent when the person moves, and at least this often (ns).
 SCENE_REFRESH_NS = 1_000_000_000
 
@@ -76,7 +85,7 @@ class FlightSummary:
 
 class World:
     def __init__(self, scenario: Scenario, log_path: str | Path | None = None,
-                 metadata: dict | None = None, pilot: TestPilot | None | str = "test") -> None:
+                 metadata: dict | None = None, pilot: str | None = "scenario") -> None:
         self.scenario = scenario
         rngs = dict(zip(RNG_STREAMS, (np.random.default_rng(s) for s in
                                       np.random.SeedSequence(scenario.seed).spawn(len(RNG_STREAMS)))))
@@ -90,9 +99,18 @@ class World:
         self.range = Range(scenario.sensors.range, rngs["range"])
         self.subject = builtin_subject(scenario.subject.id)
         self.behaviour = scenario.behaviour()
-        self.pilot = TestPilot(self.params) if pilot == "test" else pilot
+        pilot = scenario.flight.pilot if pilot == "scenario" else pilot
+        self.pilot = TestPilot(self.params) if pilot == "test" else None
+        self.wire = SimWire(scenario.link.baud, scenario.link.faults(), seed=int(
+            rngs["wire"].integers(2**63)))
+        self.stm32 = Stm32(scenario, self.wire) if pilot == "flight" else None
+        self.gap8 = Endpoint(self.wire.b, system_id=SYSTEM_ID, component_id=GAP8_COMPONENT,
+                             clock=lambda: self.wire.now_ns,
+                             unix_time_ns=lambda: SIM_EPOCH_UNIX_NS + self.wire.now_ns)
+        self.oracle = OracleGap8(self.gap8) if (
+            self.stm32 is not None and scenario.mission.kind == "follow") else None
         self.pwm: tuple[int, int, int, int] = (0, 0, 0, 0)
-        if self.pilot is None:
+        if pilot is None:
             hover = self.airframe.hover_pwm()
             self.pwm = (hover, hover, hover, hover)
             self.airframe.settle_motors(self.pwm)
@@ -117,6 +135,12 @@ class World:
         s = self.scenario
         add = self.clock.add_task
         add("physics", self.clock.step_ns, self._physics)
+        if self.stm32 is not None:
+            add("stm32", self.clock.step_ns, self._stm32)
+            add("gap8 link", period_ns(100), self._gap8_link)
+            add("crash check", period_ns(100), self._crash_check)
+            if self.oracle is not None:
+                add("camera", period_ns(CAMERA_RATE_HZ), self._camera)
         if self.pilot is not None:
             add("control", period_ns(500), self._control)
             add("mission", period_ns(100), self._mission)
@@ -126,6 +150,8 @@ class World:
             add("truth log", period_ns(s.log.truth_rate_hz), self._log_truth)
             add("scene log", period_ns(s.log.scene_rate_hz), self._log_scene,
                 first_ns=self.clock.step_ns)
+            if self.stm32 is not None:
+                add("link log", period_ns(LINK_LOG_HZ), self._log_link)
 
     def truth(self) -> DroneTruth:
         """The drone's truth at the current tick (computed once per tick)."""
@@ -143,6 +169,8 @@ class World:
     def _physics(self, t_ns: int) -> None:
         self.airframe.step(self.pwm)
         sample = self.imu.sample(t_ns, self.airframe.inertial())
+        if self.stm32 is not None:
+            self.stm32.imu(sample)
         if self.log is not None:
             batch = self._imu_batch
             batch.append(sample)
@@ -151,6 +179,31 @@ class World:
                     "t_ns": [b.t_ns for b in batch], "gyro": [b.gyro for b in batch],
                     "accel": [b.accel for b in batch]})
                 batch.clear()
+
+    def _stm32(self, t_ns: int) -> None:
+        self.wire.advance_to(t_ns)
+        self.pwm = self.stm32.tick(t_ns)
+
+    def _gap8_link(self, t_ns: int) -> None:
+        """The GAP8 side reads what arrived (STATE frames) and says it is alive."""
+        self.gap8.poll()
+        if t_ns % 1_000_000_000 == 0:
+            self.gap8.send_heartbeat()
+
+    def _camera(self, t_ns: int) -> None:
+        head, yaw = head_pose(self.subject, self.behaviour.at(self.t_rel_s(t_ns)))
+        x, y, z, phi = self.oracle.frame(t_ns, self.truth(), CAMERA_OFFSET_M, head, yaw)
+        if self.log is not None:
+            self.log.write("/perception/truth", t_ns, {"x": x, "y": y, "z": z, "phi": phi,
+                                                       "capture_time_ns": t_ns})
+
+    def _crash_check(self, t_ns: int) -> None:
+        if not self.crashed and tilt(self.truth().quaternion) > CRASH_TILT_RAD:
+            self.crashed = True
+            self._event(t_ns, schemas.LogLevel.ERROR, "world: the drone tipped over")
+
+    def _log_link(self, t_ns: int) -> None:
+        self.stm32.log_link(self.log, t_ns, self.gap8)
 
     def _control(self, t_ns: int) -> None:
         truth = self.truth()
@@ -202,6 +255,8 @@ class World:
     def _flow(self, t_ns: int) -> None:
         truth = self.truth()
         sample = self.flow.sample(t_ns, truth, truth.position[2], 1.0 / self.scenario.sensors.flow.rate_hz)
+        if sample is not None and self.stm32 is not None:
+            self.stm32.flow(sample)
         if sample is not None and self.log is not None:
             self.log.write("/sensors/flow", t_ns, {"t_ns": t_ns, "dpixel_x": sample.dpixel_x,
                                                     "dpixel_y": sample.dpixel_y, "dt_s": sample.dt_s})
@@ -209,6 +264,8 @@ class World:
     def _range(self, t_ns: int) -> None:
         truth = self.truth()
         sample = self.range.sample(t_ns, truth, truth.position[2])
+        if sample is not None and self.stm32 is not None:
+            self.stm32.range(sample)
         if self.log is not None:
             self.log.write("/sensors/range", t_ns, {
                 "t_ns": t_ns, "distance_m": None if sample is None else sample.distance_m})
@@ -225,6 +282,9 @@ class World:
                                                        truth.quaternion))
         head, yaw = head_pose(self.subject, self.behaviour.at(self.t_rel_s(t_ns)))
         log.write("/truth/subject", t_ns, schemas.pose_in_frame(t_ns, "world", head, yaw_quat(yaw)))
+        if self.stm32 is not None:
+            self.stm32.log(log, t_ns, truth.motor_thrust)
+            return
         log.write("/control/motors", t_ns, {"pwm": self.pwm, "thrust_n": truth.motor_thrust})
         pilot = self.pilot
         if pilot is not None:

@@ -16,7 +16,8 @@ from sitl.world import World
 from tools.logreader import open_log
 
 ROOT = Path(__file__).resolve().parent.parent
-#: Topics the world itself writes (the flight stack and perception add the others).
+#: Topics the world writes with the truth-fed test pilot (the flight stack and perception
+#: add the others).
 WORLD_TOPICS = {"/tf", "/truth/drone", "/truth/state", "/truth/subject", "/scene", "/sensors/imu",
                 "/sensors/flow", "/sensors/range", "/control/setpoint", "/control/motors",
                 "/events"}
@@ -39,7 +40,7 @@ def test_builtin_scenarios_load():
 
 
 def test_hover_flies_and_holds_half_a_metre(tmp_path):
-    summary, out = fly("hover", tmp_path, duration=6.0)
+    summary, out = fly("hover", tmp_path, duration=6.0, pilot="test")
     assert not summary.crashed
     x, y, z = summary.final_position_m
     assert abs(z - 0.5) < 0.05 and abs(x) < 0.05 and abs(y) < 0.05
@@ -64,7 +65,7 @@ def test_hover_flies_and_holds_half_a_metre(tmp_path):
 
 
 def test_kneel_follow_tracks_the_subject_down(tmp_path):
-    summary, out = fly("kneel", tmp_path)
+    summary, out = fly("kneel", tmp_path, pilot="test")
     assert not summary.crashed
     heads = [(t, m["pose"]["position"]["z"]) for _, t, m in open_log(out).messages("/truth/subject")]
     standing = [z for t, z in heads if t < 9.5e9]
@@ -105,7 +106,7 @@ def test_a_killed_run_leaves_a_recoverable_log(tmp_path):
 
 
 def test_waypoints_visit_every_corner(tmp_path):
-    summary, out = fly("waypoints", tmp_path)
+    summary, out = fly("waypoints", tmp_path, pilot="test")
     assert not summary.crashed
     track = [m["pose"]["position"] for _, _, m in open_log(out).messages("/truth/drone")]
     for wx, wy, wz in load_scenario("waypoints").mission.waypoints_m:

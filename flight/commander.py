@@ -1,0 +1,188 @@
+"""The high-level commander: a mission state machine and the supervisor (100 Hz).
+
+    idle ──take-off time──► takeoff ──at height──► hover ──task start──► follow | waypoints
+      ▲                                                 │                      │
+      └──── landed ◄──── land ◄── land time, link down, estimator diverged ─────┘
+                                        (follow: no valid pose for 750 ms → hold)
+    any state ── tilt > 60° ──► crashed (motors cut, for good)
+
+Setpoints: take-off climbs at ``climb_speed_mps`` to the hover height above the take-off
+point; hover and hold are absolute positions; waypoints are absolute positions taken in
+turn every ``waypoint_period_s``; follow uses the follower's velocity setpoint and yaw
+rate; landing descends at ``land_speed_mps`` and disarms on the floor. Each transition is
+an :class:`Event` for the log.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+from flight.follow import Follower
+from flight.messages import Setpoint, StateEstimate, Vec3
+
+
+@dataclass(frozen=True)
+class MissionPlan:
+    """What to fly (the scenario's mission, seen from the STM32). Times in s of the
+    STM32 clock; ``task_start_s`` is when the task begins (follow: the CNN output is
+    enabled)."""
+
+    task: Literal["hover", "waypoints", "follow"] = "hover"
+    takeoff_s: float = 0.5
+    takeoff_height_m: float = 0.5
+    task_start_s: float = 4.0
+    waypoints_m: tuple[Vec3, ...] = ()
+    waypoint_period_s: float = 2.0
+    land_s: float = 0.0  # 0: never
+
+
+@dataclass(frozen=True)
+class FailsafeConfig:
+    #: No valid pose for this long → hold position (the Frontnet app's 750 ms).
+    pose_timeout_s: float = 0.75
+    #: Link to the GAP8 down for this long → land.
+    link_timeout_s: float = 3.0
+    #: Tilt beyond this → crash: motors cut (the firmware supervisor's 60°).
+    crash_tilt_rad: float = math.radians(60.0)
+    climb_speed_mps: float = 0.5
+    land_speed_mps: float = 0.3
+    #: Below this height (m) while landing, the motors stop.
+    landed_height_m: float = 0.03
+
+
+@dataclass(frozen=True)
+class Event:
+    t_ns: int
+    level: Literal["info", "warning", "error"]
+    message: str
+
+
+Phase = Literal["idle", "takeoff", "hover", "waypoints", "follow", "hold", "land", "landed",
+                "crashed"]
+
+
+class Commander:
+    def __init__(self, plan: MissionPlan, follower: Follower,
+                 failsafe: FailsafeConfig = FailsafeConfig()) -> None:
+        self.plan = plan
+        self.follower = follower
+        self.failsafe = failsafe
+        self.phase: Phase = "idle"
+        self.events: list[Event] = []
+        self._home: Vec3 | None = None
+        self._hold: Vec3 | None = None
+        self._hold_yaw = 0.0
+        self._climb_z = 0.0
+        self._land_z = 0.0
+        self._waypoint = -1
+        self.setpoint = Setpoint(0, armed=False)
+
+    def _go(self, t_ns: int, phase: Phase, message: str, level: str = "info") -> None:
+        self.phase = phase
+        self.events.append(Event(t_ns, level, message))  # type: ignore[arg-type]
+
+    def _hold_here(self, state: StateEstimate) -> None:
+        self._hold = state.position
+        self._hold_yaw = state.euler[2]
+
+    def update(self, t_ns: int, state: StateEstimate, *, link_up_since_ns: int | None,
+               estimator_diverged: bool) -> Setpoint:
+        """One 100 Hz step. ``link_up_since_ns``: last time a valid frame came from the
+        GAP8 (None: never)."""
+        plan, fs, t = self.plan, self.failsafe, t_ns / 1e9
+        phase = self.phase
+        roll, pitch, yaw = state.euler
+        if phase in ("crashed", "landed"):
+            self.setpoint = Setpoint(t_ns, armed=False)
+            return self.setpoint
+        if phase != "idle" and _tilt(roll, pitch) > fs.crash_tilt_rad:
+            self._go(t_ns, "crashed", "crash: tilt beyond 60°, motors cut", "error")
+            self.setpoint = Setpoint(t_ns, armed=False)
+            return self.setpoint
+        if phase not in ("idle", "land"):
+            reason = None
+            if estimator_diverged:
+                reason = "estimator diverged"
+            elif plan.land_s and t >= plan.land_s:
+                reason = "mission complete"
+            elif phase in ("follow", "hold") and plan.task == "follow" and (
+                    link_up_since_ns is None or t_ns - link_up_since_ns > fs.link_timeout_s * 1e9):
+                reason = f"link to the GAP8 down for {fs.link_timeout_s:.1f} s"
+            if reason is not None:
+                self._land_z = state.position[2]
+                self._hold_here(state)
+                self._go(t_ns, "land", f"landing: {reason}", "info" if reason == "mission complete"
+                         else "warning")
+        phase = self.phase
+
+        if phase == "idle":
+            if t < plan.takeoff_s:
+                self.setpoint = Setpoint(t_ns, armed=False)
+                return self.setpoint
+            self._home = state.position
+            self._climb_z = state.position[2]
+            self._hold_yaw = yaw
+            self._go(t_ns, "takeoff", f"take-off to {plan.takeoff_height_m:.2f} m")
+            phase = self.phase
+        home = self._home
+        hover_z = home[2] + plan.takeoff_height_m
+        if phase == "takeoff":
+            self._climb_z = min(hover_z, self._climb_z + fs.climb_speed_mps / 100.0)
+            if self._climb_z >= hover_z and abs(state.position[2] - hover_z) < 0.05:
+                self._go(t_ns, "hover", "hovering")
+            self.setpoint = Setpoint(t_ns, position=(home[0], home[1], self._climb_z),
+                                     yaw=self._hold_yaw)
+            return self.setpoint
+        if phase == "hover":
+            if t >= plan.task_start_s and plan.task != "hover":
+                self._go(t_ns, plan.task, "follow enabled (CNN output enabled)"
+                         if plan.task == "follow" else "waypoints started")
+                phase = self.phase
+            else:
+                self.setpoint = Setpoint(t_ns, position=(home[0], home[1], hover_z),
+                                         yaw=self._hold_yaw)
+                return self.setpoint
+        if phase == "waypoints":
+            index = min(int((t - plan.task_start_s) / plan.waypoint_period_s),
+                        len(plan.waypoints_m) - 1)
+            if index != self._waypoint:
+                self._waypoint = index
+                self.events.append(Event(t_ns, "info", f"waypoint {index}: {plan.waypoints_m[index]}"))
+            self.setpoint = Setpoint(t_ns, position=plan.waypoints_m[index], yaw=self._hold_yaw)
+            return self.setpoint
+        if phase in ("follow", "hold"):
+            last = self.follower.last_valid_ns
+            fresh = last is not None and t_ns - last <= fs.pose_timeout_s * 1e9
+            if phase == "follow" and not fresh:
+                self._hold_here(state)
+                self._go(t_ns, "hold", f"no valid pose for {fs.pose_timeout_s * 1e3:.0f} ms: "
+                         "holding position", "warning")
+            elif phase == "hold" and fresh:
+                self._go(t_ns, "follow", "valid poses again: following")
+            if self.phase == "follow":
+                setpoint = self.follower.setpoint(t_ns, state)
+                if setpoint is not None:
+                    self.setpoint = setpoint
+                    return setpoint
+            self.setpoint = Setpoint(t_ns, position=self._hold, yaw=self._hold_yaw)
+            return self.setpoint
+        # land
+        self._land_z = max(0.0, self._land_z - fs.land_speed_mps / 100.0)
+        floor = home[2] if home is not None else 0.0
+        if state.position[2] - floor < fs.landed_height_m:
+            self._go(t_ns, "landed", "landed, motors off")
+            self.setpoint = Setpoint(t_ns, armed=False)
+            return self.setpoint
+        hold = self._hold or state.position
+        self.setpoint = Setpoint(t_ns, position=(hold[0], hold[1], self._land_z), yaw=self._hold_yaw)
+        return self.setpoint
+
+    def drain_events(self) -> list[Event]:
+        events, self.events = self.events, []
+        return events
+
+
+def _tilt(roll: float, pitch: float) -> float:
+    return math.acos(max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch))))

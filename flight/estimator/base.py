@@ -1,0 +1,98 @@
+"""The interface every state estimator of the STM32 app offers, and the factory that picks
+one by name (the firmware's ``estimator.c`` switch between ``kalman`` and ``complementary``).
+
+Call pattern of the stabilizer (rates are the firmware's, DESIGN.md "Rates"):
+
+- :meth:`Estimator.imu` at 1 kHz with every raw IMU sample (bias calibration and low-pass
+  happen inside, ``flight.estimator.lowpass``);
+- :meth:`Estimator.predict` at 100 Hz (the EKF's prediction; the Mahony filter runs its
+  own 250 Hz attitude update from the IMU samples and its 100 Hz height update here);
+- :meth:`Estimator.flow` / :meth:`Estimator.range` whenever a reading arrives;
+- :meth:`Estimator.estimate` whenever the controller needs the state.
+
+Nothing is estimated until ``ready`` (the start-up gyro-bias calibration has finished); the
+firmware's stabilizer likewise waits for ``sensorsAreCalibrated``.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Mapping
+from dataclasses import fields
+from typing import Any
+
+from flight.estimator.lowpass import ImuFilterConfig
+from flight.messages import FlowReading, ImuReading, RangeReading, StateEstimate
+
+#: Names accepted by :func:`make_estimator`.
+ESTIMATORS = ("kalman", "mahony")
+
+
+class Estimator(ABC):
+    """A state estimator fed with sensor readings, all in ``flight.messages`` types."""
+
+    #: Set by the stabilizer from its supervisor: True while the motors run above idle
+    #: (the firmware's ``supervisorIsFlying``). The EKF then trusts the accelerometer only
+    #: along body z (thrust) and stops pulling the attitude towards level.
+    flying: bool = False
+
+    @property
+    @abstractmethod
+    def ready(self) -> bool:
+        """False until the start-up gyro-bias calibration has finished."""
+
+    @abstractmethod
+    def imu(self, reading: ImuReading) -> None:
+        """One raw IMU sample (1 kHz)."""
+
+    @abstractmethod
+    def predict(self, t_ns: int) -> None:
+        """Advance the estimate to ``t_ns`` with the IMU samples since the last call (100 Hz)."""
+
+    @abstractmethod
+    def flow(self, reading: FlowReading) -> None:
+        """One optical-flow reading (raw counts)."""
+
+    @abstractmethod
+    def range(self, reading: RangeReading) -> None:
+        """One downward ToF reading."""
+
+    @abstractmethod
+    def estimate(self) -> StateEstimate:
+        """The current state (see ``flight.messages.StateEstimate`` for frames and units)."""
+
+    @abstractmethod
+    def diverged(self) -> bool:
+        """True when the estimate left its sane bounds; the estimator resets itself."""
+
+
+def make_estimator(name: str, config: Any = None) -> Estimator:
+    """The estimator called ``name`` ("kalman" or "mahony").
+
+    ``config`` is that estimator's config dataclass (``KalmanConfig`` / ``MahonyConfig``),
+    a mapping of its field names to values (e.g. a TOML table), or None for the firmware
+    defaults.
+    """
+    # Imported here: both modules import this one for the base class.
+    from flight.estimator.ekf import KalmanConfig, KalmanEstimator
+    from flight.estimator.mahony import MahonyConfig, MahonyEstimator
+
+    classes = {"kalman": (KalmanEstimator, KalmanConfig), "mahony": (MahonyEstimator, MahonyConfig)}
+    if name not in classes:
+        raise ValueError(f"unknown estimator {name!r}; choose one of {', '.join(ESTIMATORS)}")
+    estimator_class, config_class = classes[name]
+    if config is None:
+        config = config_class()
+    elif isinstance(config, Mapping):
+        known = {f.name for f in fields(config_class)}
+        unknown = set(config) - known
+        if unknown:
+            raise ValueError(f"{name} config: unknown keys {sorted(unknown)}")
+        values = dict(config)
+        if isinstance(values.get("imu"), Mapping):  # a nested table for the IMU front end
+            values["imu"] = ImuFilterConfig(**values["imu"])
+        config = config_class(**values)
+    elif not isinstance(config, config_class):
+        raise TypeError(f"{name} config must be a {config_class.__name__} or a mapping, "
+                        f"got {type(config).__name__}")
+    return estimator_class(config)

@@ -1,0 +1,493 @@
+"""The Crazyflie's error-state extended Kalman filter (``estimator_kalman.c``, ``kalman_core.c``;
+Mueller, Hamer and D'Andrea, "A Covariance Correction Step for Kalman Filtering with an
+Attitude", J. Guidance, Control, and Dynamics 40(9), 2017), fed by the IMU, the Flow deck's
+optical flow (``mm_flow.c``) and its downward ToF (``mm_tof.c``).
+
+State (9, indices ``X``… below): world position (m), **body** velocity (m/s) and a body-axis
+attitude error (rad). The attitude itself is a quaternion kept outside the state; after
+every measurement update the error is folded into it and reset to zero, and the covariance
+is rotated to the new attitude (the paper's covariance correction, :meth:`_fold_attitude`).
+
+Frames and units (DESIGN.md): ``world`` z up, ``body`` x forward, y left, z up; quaternion
+(w, x, y, z) rotates body vectors into world; gyro rad/s, accelerometer m/s² of specific
+force.
+
+One cycle, as the firmware's ``kalmanTask``:
+
+- :meth:`imu` (1 kHz): front end (bias calibration, low-pass), then the filtered samples are
+  summed for the next prediction (``axis3fSubSampler``);
+- :meth:`predict` (100 Hz, ``PREDICT_RATE``): dynamics on the mean IMU sample; covariance
+  ``A P Aᵀ``; process noise; covariance bounds;
+- :meth:`flow` / :meth:`range`: scalar Joseph-form updates, then the attitude fold (the
+  firmware folds once per 1 ms loop, after all queued readings; we fold after each
+  reading, which is the same whenever at most one reading arrives per millisecond).
+
+``flying`` (set by the stabilizer, the supervisor's "motors above idle") switches the
+model as the firmware's ``quadIsFlying`` does: in flight only the accelerometer's z is
+integrated (thrust), on the ground all three axes are, and the attitude reverts towards
+the initial one. Leave it False in flight and the horizontal accelerometer readings — rotor
+drag and bias — are taken for tilt: in the SITL waypoints flight roll/pitch RMSE grows from
+0.3–0.4° to 1–3° (``tools.estimator_accuracy``).
+
+Deliberate differences from the firmware, each because the SITL's sensors are modelled so
+(``sitl/sensors``): the ToF is predicted along the sensor axis, ``z / R22``, where
+``mm_tof.c`` uses ``z / cos(tilt − 7.5°)`` (nearest point of its 15° cone); the flow deck
+sits at the centre of mass (``FLOWDECK_POS`` = 0, the firmware default, so no lever arm);
+the accelerometer scale calibration (``processAccScale``) is left out: it averages |a| just
+after the gyro calibration assuming the drone is still, which a scenario that takes off at
+0.5 s violates, and the simulated accelerometer has no scale error to remove.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+from flight.estimator.base import Estimator
+from flight.estimator.lowpass import ImuFilterConfig, ImuFrontEnd
+from flight.messages import (
+    FlowReading,
+    ImuReading,
+    Quat,
+    RangeReading,
+    StateEstimate,
+    Vec3,
+)
+
+#: physicalConstants.h GRAVITY_MAGNITUDE (m/s²), the firmware's value.
+GRAVITY = 9.81
+#: kalman_core.c EPS: keeps the rotation axis defined at zero rotation.
+_EPS = 1e-6
+#: kalman_core.c: attitude errors below this (rad) are not worth folding in; above the
+#: upper limit they are garbage and skipped.
+_FOLD_MIN_RAD = 0.1e-3
+_FOLD_MAX_RAD = 10.0
+
+# State indices (kalman_core.h KC_STATE_*).
+X, Y, Z, PX, PY, PZ, D0, D1, D2 = range(9)
+_DIM = 9
+
+
+@dataclass(frozen=True)
+class KalmanConfig:
+    """Firmware defaults (``kalman_core_params_defaults.h`` unless noted)."""
+
+    imu: ImuFilterConfig = field(default_factory=ImuFilterConfig)
+    #: stdDevInitialPosition_xy (m): the firmware knows nothing of x, y at start. Its
+    #: variance, 10⁴ m², exceeds max_covariance, so the first covariance bound (the first
+    #: prediction) clamps it to 100 m² (10 m std) — the firmware behaves the same.
+    std_initial_position_xy: float = 100.0
+    #: stdDevInitialPosition_z (m).
+    std_initial_position_z: float = 1.0
+    #: stdDevInitialVelocity (m/s): "we know we're stationary".
+    std_initial_velocity: float = 0.01
+    #: stdDevInitialAttitude_rollpitch (rad): "roughly flat".
+    std_initial_attitude_roll_pitch: float = 0.01
+    #: stdDevInitialAttitude_yaw (rad), KALMAN_INITIAL_YAW_STD.
+    std_initial_attitude_yaw: float = 0.01
+    #: procNoiseAcc_xy (m/s²).
+    proc_noise_acc_xy: float = 0.5
+    #: procNoiseAcc_z (m/s²); 0.5 with CONFIG_ESTIMATOR_KALMAN_GENERAL_PURPOSE.
+    proc_noise_acc_z: float = 1.0
+    #: procNoiseVel (m/s), procNoisePos (m), procNoiseAtt (rad): 0.
+    proc_noise_vel: float = 0.0
+    proc_noise_pos: float = 0.0
+    proc_noise_att: float = 0.0
+    #: measNoiseGyro_rollpitch, measNoiseGyro_yaw (rad/s).
+    meas_noise_gyro_roll_pitch: float = 0.1
+    meas_noise_gyro_yaw: float = 0.1
+    #: initialX/Y/Z (m, world) and initialYaw (rad).
+    initial_position: Vec3 = (0.0, 0.0, 0.0)
+    initial_yaw: float = 0.0
+    #: attitudeReversion: while not flying, each prediction blends this fraction of the
+    #: initial attitude (level, initial yaw) into the quaternion — a small pull that stops
+    #: roll/pitch from wandering on the ground. The firmware blends the whole quaternion,
+    #: so the yaw is pulled towards the initial yaw too; we do the same.
+    attitude_reversion: float = 0.001
+    #: The firmware adds process noise once per estimator loop (the stabilizer's 1 kHz
+    #: tick, ``kalmanCoreAddProcessNoise`` with that loop's dt), not once per prediction;
+    #: the noise terms are (σ·dt)², so the loop rate sets their total.
+    process_noise_rate_hz: float = 1000.0
+    #: kalman_core.c MAX_COVARIANCE / MIN_COVARIANCE: bounds on P's entries / diagonal.
+    max_covariance: float = 100.0
+    min_covariance: float = 1e-6
+    #: kalman_supervisor.c maxPosition (m) and maxVelocity (m/s): beyond, reset.
+    max_position: float = 100.0
+    max_velocity: float = 10.0
+    #: mm_flow.c Npix (pixels) and thetapix (rad, 2·sin(42°/2)).
+    flow_npix: float = 35.0
+    flow_theta_pix: float = 0.71674
+    #: mm_flow.c FLOW_RESOLUTION: model pixels per reported count.
+    flow_resolution: float = 0.1
+    #: flowdeck_v1v2.c flowStdFixed (counts; the update scales it by FLOW_RESOLUTION).
+    flow_std_counts: float = 2.0
+    #: flowdeck_v1v2.c OULIER_LIMIT (counts): larger readings are dropped.
+    flow_outlier_counts: float = 100.0
+    #: mm_flow.c: height clamped to at least this (m) to keep v/z finite.
+    flow_min_height_m: float = 0.1
+    #: zranger2.c RANGE_OUTLIER_LIMIT (5000 mm): readings at or above are dropped.
+    tof_outlier_m: float = 5.0
+    #: zranger2.c noise model std = a·(1 + exp(k·(d − d_a))), k = ln(std_b/a)/(d_b − d_a).
+    tof_std_a_m: float = 0.0025
+    tof_point_a_m: float = 2.5
+    tof_std_b_m: float = 0.2
+    tof_point_b_m: float = 4.0
+    #: mm_tof.c: no ToF update unless R22 (cos tilt) exceeds this.
+    tof_min_r22: float = 0.1
+
+    def __post_init__(self) -> None:
+        for name in ("std_initial_position_xy", "std_initial_position_z", "std_initial_velocity",
+                     "std_initial_attitude_roll_pitch", "std_initial_attitude_yaw",
+                     "process_noise_rate_hz", "max_covariance", "min_covariance",
+                     "flow_npix", "flow_theta_pix", "flow_resolution", "flow_std_counts",
+                     "flow_min_height_m", "tof_std_a_m", "tof_std_b_m"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+        if not 0.0 <= self.attitude_reversion < 1.0:
+            raise ValueError(f"attitude_reversion must be in [0, 1), got {self.attitude_reversion}")
+        if not self.tof_point_b_m > self.tof_point_a_m:
+            raise ValueError("tof_point_b_m must exceed tof_point_a_m")
+
+    def tof_std_m(self, distance_m: float) -> float:
+        """zranger2.c's std (m) of a ToF reading at ``distance_m``."""
+        k = math.log(self.tof_std_b_m / self.tof_std_a_m) / (self.tof_point_b_m - self.tof_point_a_m)
+        return self.tof_std_a_m * (1.0 + math.exp(k * (distance_m - self.tof_point_a_m)))
+
+
+def _rotation(q: Quat) -> tuple[Vec3, Vec3, Vec3]:
+    """Rows of the body→world rotation matrix of the unit quaternion q = (w, x, y, z)."""
+    w, x, y, z = q
+    return ((w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)),
+            (2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)),
+            (2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z))
+
+
+def _rotate_by(q: Quat, vx: float, vy: float, vz: float) -> Quat:
+    """q ⊗ exp(v/2), normalised: q turned by the body-axis rotation vector v (rad)."""
+    angle = math.sqrt(vx * vx + vy * vy + vz * vz) + _EPS
+    ca = math.cos(angle / 2.0)
+    sa = math.sin(angle / 2.0) / angle
+    dw, dx, dy, dz = ca, sa * vx, sa * vy, sa * vz
+    w, x, y, z = q
+    return _normalised((w * dw - x * dx - y * dy - z * dz,
+                        w * dx + x * dw + y * dz - z * dy,
+                        w * dy - x * dz + y * dw + z * dx,
+                        w * dz + x * dy - y * dx + z * dw))
+
+
+def _normalised(q: Quat) -> Quat:
+    w, x, y, z = q
+    norm = math.sqrt(w * w + x * x + y * y + z * z) + _EPS
+    return (w / norm, x / norm, y / norm, z / norm)
+
+
+def _attitude_block(d0: float, d1: float, d2: float) -> list[list[float]]:
+    """Second-order approximation of exp([−d]×) for Rodrigues parameters d (half angles):
+    rotates the attitude-error covariance into a body frame turned by 2d (the paper's
+    covariance correction; kalman_core.c uses it both after the gyro integration and
+    after folding an update into the attitude)."""
+    return [[1 - d1 * d1 / 2 - d2 * d2 / 2, d2 + d0 * d1 / 2, -d1 + d0 * d2 / 2],
+            [-d2 + d0 * d1 / 2, 1 - d0 * d0 / 2 - d2 * d2 / 2, d0 + d1 * d2 / 2],
+            [d1 + d0 * d2 / 2, -d0 + d1 * d2 / 2, 1 - d0 * d0 / 2 - d1 * d1 / 2]]
+
+
+def euler_from_quaternion(q: Quat) -> Vec3:
+    """(roll, pitch, yaw) in rad, ZYX (REP-103: positive pitch = nose down), of q."""
+    w, x, y, z = q
+    sin_pitch = max(-1.0, min(1.0, -2.0 * (x * z - w * y)))
+    return (math.atan2(2.0 * (y * z + w * x), w * w - x * x - y * y + z * z),
+            math.asin(sin_pitch),
+            math.atan2(2.0 * (x * y + w * z), w * w + x * x - y * y - z * z))
+
+
+class KalmanEstimator(Estimator):
+    """The firmware's EKF behind the common estimator interface (see the module docstring).
+
+    ``filterpy.kalman.KalmanFilter`` holds x, P, Q and F and performs the measurement
+    updates (its ``update`` is the Joseph form, with a per-call H and R). What filterpy has
+    no model for is written here: the nonlinear prediction of x and of the quaternion, the
+    measurement Jacobians, the attitude fold and the firmware's covariance bounds.
+    """
+
+    def __init__(self, config: KalmanConfig = KalmanConfig()) -> None:
+        self.config = config
+        self._front = ImuFrontEnd(config.imu)
+        kf = KalmanFilter(dim_x=_DIM, dim_z=1)
+        # S = HPHᵀ + R is 1×1 in every update here: its inverse is the reciprocal, which
+        # costs a fraction of filterpy's default np.linalg.inv (filterpy makes ``inv``
+        # replaceable for this).
+        kf.inv = np.reciprocal
+        self._kf = kf
+        self._flow_k = config.flow_npix / config.flow_theta_pix  # per second of dt
+        # kalmanCoreAddProcessNoise for one loop of dt_l = 1/rate; a prediction adds it
+        # once per loop it spans (see KalmanConfig.process_noise_rate_hz).
+        c = config
+        dt_l = 1.0 / c.process_noise_rate_hz
+        pos_xy = (c.proc_noise_acc_xy * dt_l * dt_l + c.proc_noise_vel * dt_l + c.proc_noise_pos) ** 2
+        pos_z = (c.proc_noise_acc_z * dt_l * dt_l + c.proc_noise_vel * dt_l + c.proc_noise_pos) ** 2
+        vel_xy = (c.proc_noise_acc_xy * dt_l + c.proc_noise_vel) ** 2
+        vel_z = (c.proc_noise_acc_z * dt_l + c.proc_noise_vel) ** 2
+        att_rp = (c.meas_noise_gyro_roll_pitch * dt_l + c.proc_noise_att) ** 2
+        att_y = (c.meas_noise_gyro_yaw * dt_l + c.proc_noise_att) ** 2
+        kf.Q = np.diag([pos_xy, pos_xy, pos_z, vel_xy, vel_xy, vel_z, att_rp, att_rp, att_y])
+        self._initial_q: Quat = (math.cos(config.initial_yaw / 2.0), 0.0, 0.0,
+                                 math.sin(config.initial_yaw / 2.0))
+        self._clock_started = False
+        #: How often the filter has reset itself after leaving its bounds.
+        self.resets = 0
+        self._initialise(0)
+
+    # -- set-up ---------------------------------------------------------------------------
+
+    def _initialise(self, t_ns: int) -> None:
+        """kalmanCoreInit: initial state and covariance (also the reset after divergence)."""
+        c = self.config
+        kf = self._kf
+        kf.x = np.zeros((_DIM, 1))
+        kf.x[X:Z + 1, 0] = c.initial_position
+        kf.P = np.diag([c.std_initial_position_xy ** 2] * 2 + [c.std_initial_position_z ** 2]
+                       + [c.std_initial_velocity ** 2] * 3
+                       + [c.std_initial_attitude_roll_pitch ** 2] * 2
+                       + [c.std_initial_attitude_yaw ** 2])
+        self._q = self._initial_q
+        self._r = _rotation(self._q)
+        self._t_ns = t_ns
+        self._out_of_bounds = False
+        self._acc_sum = [0.0, 0.0, 0.0]
+        self._gyro_sum = [0.0, 0.0, 0.0]
+        self._count = 0
+        self._changed(t_ns)
+
+    # -- interface ------------------------------------------------------------------------
+
+    @property
+    def ready(self) -> bool:
+        return self._front.calibrated
+
+    def imu(self, reading: ImuReading) -> None:
+        """Front end, then sum the filtered sample for the next prediction (the firmware's
+        axis3fSubSampler averages them)."""
+        front = self._front
+        if not front.push(reading):
+            return
+        if not self._clock_started:
+            # First calibrated sample: the stabilizer (and the filter's clock) starts now.
+            self._clock_started = True
+            self._t_ns = reading.t_ns
+        ax, ay, az = front.accel
+        gx, gy, gz = front.gyro
+        a, g = self._acc_sum, self._gyro_sum
+        a[0] += ax
+        a[1] += ay
+        a[2] += az
+        g[0] += gx
+        g[1] += gy
+        g[2] += gz
+        self._count += 1
+
+    def predict(self, t_ns: int) -> None:
+        """kalmanCorePredict + kalmanCoreAddProcessNoise over (last prediction, t_ns]."""
+        if not self.ready:
+            return
+        if self._out_of_bounds:
+            # estimator_kalman.c: a state out of bounds re-initialises the filter at the
+            # start of the next loop (resetEstimation).
+            self.resets += 1
+            self._initialise(t_ns)
+            return
+        n = self._count
+        dt = (t_ns - self._t_ns) * 1e-9
+        if n == 0 or dt <= 0.0:
+            return
+        ax, ay, az = (v / n for v in self._acc_sum)
+        gx, gy, gz = (v / n for v in self._gyro_sum)
+        self._acc_sum = [0.0, 0.0, 0.0]
+        self._gyro_sum = [0.0, 0.0, 0.0]
+        self._count = 0
+        self._t_ns = t_ns
+
+        kf = self._kf
+        x, y, z, px, py, pz = kf.x[:PZ + 1, 0].tolist()
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self._r
+        gdt = GRAVITY * dt
+
+        # Linearised dynamics (kalman_core.c predictDt; drag coefficients dragB are 0 for
+        # the Crazyflie 2.x, platform_defaults.h): rows X..Z position, PX..PZ body
+        # velocity, D0..D2 attitude error.
+        att = _attitude_block(gx * dt / 2.0, gy * dt / 2.0, gz * dt / 2.0)
+        kf.F = np.array([
+            [1, 0, 0, r00 * dt, r01 * dt, r02 * dt,
+             (py * r02 - pz * r01) * dt, (pz * r00 - px * r02) * dt, (px * r01 - py * r00) * dt],
+            [0, 1, 0, r10 * dt, r11 * dt, r12 * dt,
+             (py * r12 - pz * r11) * dt, (pz * r10 - px * r12) * dt, (px * r11 - py * r10) * dt],
+            [0, 0, 1, r20 * dt, r21 * dt, r22 * dt,
+             (py * r22 - pz * r21) * dt, (pz * r20 - px * r22) * dt, (px * r21 - py * r20) * dt],
+            [0, 0, 0, 1, gz * dt, -gy * dt, 0, gdt * r22, -gdt * r21],
+            [0, 0, 0, -gz * dt, 1, gx * dt, -gdt * r22, 0, gdt * r20],
+            [0, 0, 0, gy * dt, -gx * dt, 1, gdt * r21, -gdt * r20, 0],
+            [0, 0, 0, 0, 0, 0, *att[0]],
+            [0, 0, 0, 0, 0, 0, *att[1]],
+            [0, 0, 0, 0, 0, 0, *att[2]],
+        ])
+        # filterpy's predict() propagates x linearly (x ← F x); the Crazyflie's x is
+        # propagated nonlinearly below, so only the covariance half runs on filterpy's
+        # F, P and Q. The firmware's process noise: n loops' worth of its per-loop terms.
+        loops = max(1, round(dt * self.config.process_noise_rate_hz))
+        kf.P = kf.F @ kf.P @ kf.F.T + loops * kf.Q
+
+        if self.flying:
+            # In flight the accelerometer sees thrust (body z) plus drag; the horizontal
+            # components carry no attitude information, so only a_z is integrated.
+            ax = ay = 0.0
+        dt2 = dt * dt / 2.0
+        dx, dy, dz = px * dt + ax * dt2, py * dt + ay * dt2, pz * dt + az * dt2
+        new_x = x + r00 * dx + r01 * dy + r02 * dz
+        new_y = y + r10 * dx + r11 * dy + r12 * dz
+        new_z = z + r20 * dx + r21 * dy + r22 * dz - GRAVITY * dt2
+        # Body velocity: specific force − ω × v − gravity in body (Rᵀ e3 = third row of R).
+        new_px = px + dt * (ax + gz * py - gy * pz - GRAVITY * r20)
+        new_py = py + dt * (ay - gz * px + gx * pz - GRAVITY * r21)
+        new_pz = pz + dt * (az + gy * px - gx * py - GRAVITY * r22)
+        kf.x[:PZ + 1, 0] = (new_x, new_y, new_z, new_px, new_py, new_pz)
+
+        q = _rotate_by(self._q, gx * dt, gy * dt, gz * dt)
+        if not self.flying and self.config.attitude_reversion > 0.0:
+            keep, pull = 1.0 - self.config.attitude_reversion, self.config.attitude_reversion
+            q = _normalised(tuple(keep * a + pull * b for a, b in zip(q, self._initial_q)))
+        self._q = q
+        self._r = _rotation(q)
+        self._bound_covariance()
+        self._check_bounds()
+        self._changed(t_ns)
+
+    def range(self, reading: RangeReading) -> None:
+        """kalmanCoreUpdateWithTof: distance along body −z to the floor, ``z / R22``."""
+        c = self.config
+        d = reading.distance_m
+        r22 = self._r[2][2]
+        if not self.ready or not d < c.tof_outlier_m or not r22 > c.tof_min_r22:
+            return
+        h = np.zeros((1, _DIM))
+        h[0, Z] = 1.0 / r22
+        self._scalar_update(h, d - self._kf.x[Z, 0] / r22, c.tof_std_m(d))
+        self._after_updates(reading.t_ns)
+
+    def flow(self, reading: FlowReading) -> None:
+        """kalmanCoreUpdateWithFlow: two scalar updates on the pixel counts.
+
+        Predicted model pixels over dt (the SITL flow sensor's formula, module docstring of
+        ``sitl.sensors.flow``): ``nx = dt·Npix/θpix·(v_bx·R22/z − ω_y)``,
+        ``ny = dt·Npix/θpix·(v_by·R22/z + ω_x)``; measured = counts · FLOW_RESOLUTION.
+        """
+        c = self.config
+        nx, ny = reading.dpixel_x, reading.dpixel_y
+        if (not self.ready or not abs(nx) < c.flow_outlier_counts
+                or not abs(ny) < c.flow_outlier_counts):
+            return
+        kf = self._kf
+        z = kf.x[Z, 0]
+        px, py = kf.x[PX, 0], kf.x[PY, 0]
+        z_g = max(z, c.flow_min_height_m)
+        r22 = self._r[2][2]
+        wx, wy, _ = self._front.gyro
+        k = reading.dt_s * self._flow_k
+        std = c.flow_std_counts * c.flow_resolution
+        # Both rows use the state before either update, as mm_flow.c does.
+        hx = np.zeros((1, _DIM))
+        hx[0, Z] = -k * r22 * px / (z_g * z_g)
+        hx[0, PX] = k * r22 / z_g
+        hy = np.zeros((1, _DIM))
+        hy[0, Z] = -k * r22 * py / (z_g * z_g)
+        hy[0, PY] = k * r22 / z_g
+        self._scalar_update(hx, nx * c.flow_resolution - k * (px * r22 / z_g - wy), std)
+        self._scalar_update(hy, ny * c.flow_resolution - k * (py * r22 / z_g + wx), std)
+        self._after_updates(reading.t_ns)
+
+    def estimate(self) -> StateEstimate:
+        if self._snapshot is None:
+            self._snapshot = self._take_snapshot()
+        t_ns, position, velocity, q, euler, pos_var, vel_var, att_var = self._snapshot
+        return StateEstimate(t_ns, position, velocity, q, euler, self._front.gyro,
+                             pos_var, vel_var, att_var)
+
+    def diverged(self) -> bool:
+        """True from the moment position or body velocity leave the supervisor's bounds
+        (kalman_supervisor.c) until the reset at the next :meth:`predict`."""
+        return self._out_of_bounds
+
+    # -- internals ------------------------------------------------------------------------
+
+    def _scalar_update(self, h: np.ndarray, innovation: float, std: float) -> None:
+        """kalmanCoreScalarUpdate: one Joseph-form update with Jacobian row ``h``.
+
+        filterpy forms the residual as z − H·x, right for linear models only; the
+        Crazyflie's models are nonlinear, so z is handed over as innovation + H·x, which
+        makes filterpy's residual exactly ``innovation`` = measured − h(x).
+        """
+        kf = self._kf
+        kf.update(innovation + (h @ kf.x).item(), R=np.array([[std * std]]), H=h)
+        self._bound_covariance()
+
+    def _after_updates(self, t_ns: int) -> None:
+        self._fold_attitude()
+        self._check_bounds()
+        self._changed(t_ns)
+
+    def _fold_attitude(self) -> None:
+        """kalmanCoreFinalize: turn the quaternion by the attitude error, rotate P to the
+        new attitude (the covariance correction), zero the error."""
+        kf = self._kf
+        v0, v1, v2 = kf.x[D0:D2 + 1, 0].tolist()
+        big = max(abs(v0), abs(v1), abs(v2))
+        if _FOLD_MIN_RAD < big < _FOLD_MAX_RAD:
+            self._q = _rotate_by(self._q, v0, v1, v2)
+            # A P Aᵀ with A the identity but for the attitude block M: only the attitude
+            # rows and columns change. d = tan(|v|/2)·v/|v| ≈ v/2 for update-sized errors.
+            m = np.array(_attitude_block(v0 / 2.0, v1 / 2.0, v2 / 2.0))
+            p = kf.P
+            p[D0:, :] = m @ p[D0:, :]
+            p[:, D0:] = p[:, D0:] @ m.T
+            self._r = _rotation(self._q)
+        kf.x[D0:D2 + 1, 0] = 0.0
+        self._bound_covariance()
+
+    def _bound_covariance(self) -> None:
+        """Symmetrise P and clamp it as kalman_core.c does: every entry at most
+        MAX_COVARIANCE (NaN included), the diagonal at least MIN_COVARIANCE."""
+        c = self.config
+        p = self._kf.P
+        p = 0.5 * (p + p.T)
+        np.fmin(p, c.max_covariance, out=p)  # fmin, unlike minimum, maps NaN to the bound
+        diagonal = p.ravel()[::_DIM + 1]     # a view: p is a fresh contiguous array
+        np.fmax(diagonal, c.min_covariance, out=diagonal)
+        self._kf.P = p
+
+    def _check_bounds(self) -> None:
+        c = self.config
+        x, y, z, px, py, pz = self._kf.x[:PZ + 1, 0].tolist()
+        # Written as "within" so that a NaN counts as out of bounds.
+        if not (abs(x) <= c.max_position and abs(y) <= c.max_position
+                and abs(z) <= c.max_position and abs(px) <= c.max_velocity
+                and abs(py) <= c.max_velocity and abs(pz) <= c.max_velocity):
+            self._out_of_bounds = True
+
+    def _changed(self, t_ns: int) -> None:
+        """The state now describes ``t_ns``; the output is rebuilt when next asked for."""
+        self._state_t_ns = t_ns
+        self._snapshot = None
+
+    def _take_snapshot(self) -> tuple:
+        """The state in the output's frames, built at most once per predict/update so that
+        :meth:`estimate` (called at controller rates) mostly just adds the latest body rates."""
+        kf = self._kf
+        x, y, z, px, py, pz = kf.x[:PZ + 1, 0].tolist()
+        r = self._r
+        velocity = tuple(row[0] * px + row[1] * py + row[2] * pz for row in r)
+        rm = np.array(r)
+        vel_var = np.diagonal(rm @ kf.P[PX:PZ + 1, PX:PZ + 1] @ rm.T).tolist()
+        diag = np.diagonal(kf.P).tolist()
+        return (self._state_t_ns, (x, y, z), velocity, self._q, euler_from_quaternion(self._q),
+                tuple(diag[X:Z + 1]), tuple(vel_var), tuple(diag[D0:D2 + 1]))

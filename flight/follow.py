@@ -1,0 +1,182 @@
+"""The Frontnet follow behaviour of the STM32 (REFERENCE §5, the paper's closed-loop app).
+
+Each subject pose from the GAP8 is in the ``base`` frame of the moment its camera frame was
+captured (origin at the camera, the drone's yaw, level). It is moved into ``world`` with
+the drone's *estimated* state at that capture time — looked up in a short history of
+estimates — then filtered per axis (x, y, z, phi) by a constant-velocity Kalman filter.
+At 100 Hz the follower turns the filtered subject into a setpoint:
+
+* target: ``distance_m`` (1.3 m) in front of the subject's head along its facing direction,
+  at eye level (the head's height);
+* velocity: v = (target − drone) / ``approach_time_s`` + the subject's velocity, the
+  horizontal part ≤ 1.2 m/s, the vertical ≤ 0.8 m/s;
+* yaw rate: towards the subject with a 0.5 s time constant, ≤ 2 rad/s.
+
+Facing: phi = 0 when the subject faces the drone, so its facing yaw in world is
+drone yaw + π + phi.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from filterpy.kalman import KalmanFilter
+
+from flight.messages import Setpoint, StateEstimate, Vec3
+
+
+@dataclass(frozen=True)
+class SubjectPose:
+    """A prediction received from the GAP8 (``base`` frame of its capture time)."""
+
+    capture_t_ns: int
+    x: float    # m, forward
+    y: float    # m, left
+    z: float    # m, up
+    phi: float  # rad, 0 = facing the drone
+    valid: bool = True
+
+
+@dataclass(frozen=True)
+class FollowConfig:
+    """Defaults: the paper's in-field experiment and the Frontnet app (REFERENCE §5)."""
+
+    distance_m: float = 1.3
+    approach_time_s: float = 1.0
+    max_horizontal_speed_mps: float = 1.2
+    max_vertical_speed_mps: float = 0.8
+    yaw_time_constant_s: float = 0.5
+    max_yaw_rate_radps: float = 2.0
+    #: Constant-velocity filter noise: measurement R (m², m², m², rad²), process Q.
+    measurement_var: tuple[float, float, float, float] = (0.012, 0.012, 0.024, 0.08)
+    process_var: tuple[float, float, float, float] = (16.0, 16.0, 6.0, 16.0)
+    #: Camera position in body (m): the AI-deck sits on the front of the drone.
+    camera_offset_m: Vec3 = (0.03, 0.0, 0.01)
+    #: How much estimator history is kept for capture-time lookups (s).
+    history_s: float = 1.0
+
+
+class _ConstantVelocity:
+    """One axis: state [position, velocity], filterpy's KalmanFilter."""
+
+    def __init__(self, measurement_var: float, process_var: float, angle: bool) -> None:
+        self.kf = KalmanFilter(dim_x=2, dim_z=1)
+        self.kf.H = np.array([[1.0, 0.0]])
+        self.kf.R = np.array([[measurement_var]])
+        self.kf.P = np.diag([measurement_var, 1.0])
+        self.process_var = process_var
+        self.angle = angle
+        self.t_ns: int | None = None
+
+    def predict_to(self, t_ns: int) -> None:
+        dt = (t_ns - self.t_ns) / 1e9
+        if dt > 0:
+            self.kf.F = np.array([[1.0, dt], [0.0, 1.0]])
+            # filterpy's Q_discrete_white_noise(dim=2, dt, var) (piecewise white
+            # acceleration), written out: its block_diag call alone costs ~90 µs.
+            q = self.process_var
+            self.kf.Q = np.array([[q * dt**4 / 4, q * dt**3 / 2], [q * dt**3 / 2, q * dt**2]])
+            self.kf.predict()
+        self.t_ns = max(self.t_ns, t_ns)
+
+    def update(self, t_ns: int, value: float) -> None:
+        if self.t_ns is None:
+            self.kf.x = np.array([[value], [0.0]])
+            self.t_ns = t_ns
+            return
+        self.predict_to(t_ns)
+        if self.angle:  # measure next to the estimate so the innovation is wrapped
+            value = float(self.kf.x[0, 0]) + math.remainder(value - float(self.kf.x[0, 0]), math.tau)
+        self.kf.update(np.array([[value]]))
+
+    def value_at(self, t_ns: int) -> tuple[float, float]:
+        """(position, velocity) extrapolated to ``t_ns`` without changing the filter."""
+        p, v = float(self.kf.x[0, 0]), float(self.kf.x[1, 0])
+        return p + v * (t_ns - self.t_ns) / 1e9, v
+
+
+class Follower:
+    def __init__(self, config: FollowConfig = FollowConfig()) -> None:
+        self.config = config
+        self._history_t: list[int] = []
+        self._history: list[StateEstimate] = []
+        self._axes = [_ConstantVelocity(r, q, angle=(i == 3)) for i, (r, q) in
+                      enumerate(zip(config.measurement_var, config.process_var))]
+        self.last_valid_ns: int | None = None
+        self.target: Vec3 | None = None
+
+    def remember(self, state: StateEstimate) -> None:
+        """Keep the estimate for capture-time lookups (call at the estimator's rate)."""
+        self._history_t.append(state.t_ns)
+        self._history.append(state)
+        horizon = state.t_ns - round(self.config.history_s * 1e9)
+        drop = bisect.bisect_left(self._history_t, horizon)
+        if drop > 64:  # trim in batches: lists shift cheaply, but not every call
+            del self._history_t[:drop]
+            del self._history[:drop]
+
+    def state_at(self, t_ns: int) -> StateEstimate | None:
+        """The newest remembered estimate at or before ``t_ns``."""
+        i = bisect.bisect_right(self._history_t, t_ns) - 1
+        return self._history[i] if i >= 0 else None
+
+    def subject_pose(self, pose: SubjectPose) -> bool:
+        """Take one prediction; False if it was unusable (invalid, or too old to place)."""
+        if not pose.valid:
+            return False
+        state = self.state_at(pose.capture_t_ns)
+        if state is None:
+            return False
+        camera = _camera_position(state, self.config.camera_offset_m)
+        yaw = state.euler[2]
+        c, s = math.cos(yaw), math.sin(yaw)
+        world = (camera[0] + c * pose.x - s * pose.y, camera[1] + s * pose.x + c * pose.y,
+                 camera[2] + pose.z, yaw + math.pi + pose.phi)
+        for axis, value in zip(self._axes, world):
+            axis.update(pose.capture_t_ns, value)
+        self.last_valid_ns = pose.capture_t_ns
+        return True
+
+    def subject(self, t_ns: int) -> tuple[Vec3, float, Vec3] | None:
+        """Filtered head position (world, m), facing yaw (rad) and velocity (m/s) at
+        ``t_ns``; None before the first valid pose."""
+        if self.last_valid_ns is None:
+            return None
+        (px, vx), (py, vy), (pz, vz), (phi, _) = (a.value_at(t_ns) for a in self._axes)
+        return (px, py, pz), phi, (vx, vy, vz)
+
+    def setpoint(self, t_ns: int, state: StateEstimate) -> Setpoint | None:
+        """The 100 Hz velocity setpoint that follows the subject, or None before any pose."""
+        subject = self.subject(t_ns)
+        if subject is None:
+            return None
+        cfg = self.config
+        (hx, hy, hz), facing, (svx, svy, svz) = subject
+        target = (hx + cfg.distance_m * math.cos(facing), hy + cfg.distance_m * math.sin(facing), hz)
+        self.target = target
+        x, y, z = state.position
+        vx = (target[0] - x) / cfg.approach_time_s + svx
+        vy = (target[1] - y) / cfg.approach_time_s + svy
+        vz = (target[2] - z) / cfg.approach_time_s + svz
+        horizontal = math.hypot(vx, vy)
+        if horizontal > cfg.max_horizontal_speed_mps:
+            vx, vy = (v * cfg.max_horizontal_speed_mps / horizontal for v in (vx, vy))
+        vz = max(-cfg.max_vertical_speed_mps, min(cfg.max_vertical_speed_mps, vz))
+        yaw_error = math.remainder(math.atan2(hy - y, hx - x) - state.euler[2], math.tau)
+        yaw_rate = max(-cfg.max_yaw_rate_radps,
+                       min(cfg.max_yaw_rate_radps, yaw_error / cfg.yaw_time_constant_s))
+        return Setpoint(t_ns, velocity=(vx, vy, vz), yaw_rate=yaw_rate)
+
+
+def _camera_position(state: StateEstimate, offset: Vec3) -> Vec3:
+    w, x, y, z = state.quaternion
+    ox, oy, oz = offset
+    # Rotate the body-frame offset into world with the quaternion (w, x, y, z).
+    rx = (1 - 2 * (y * y + z * z)) * ox + 2 * (x * y - w * z) * oy + 2 * (x * z + w * y) * oz
+    ry = 2 * (x * y + w * z) * ox + (1 - 2 * (x * x + z * z)) * oy + 2 * (y * z - w * x) * oz
+    rz = 2 * (x * z - w * y) * ox + 2 * (y * z + w * x) * oy + (1 - 2 * (x * x + y * y)) * oz
+    px, py, pz = state.position
+    return (px + rx, py + ry, pz + rz)

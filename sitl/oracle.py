@@ -1,0 +1,61 @@
+"""A truth-fed GAP8: sends the subject's true pose over the link as a CNN would.
+
+Scaffolding for flying ``follow`` missions before the perception node exists (and a
+reference for it): every camera frame it computes the true head pose in the drone's
+``base`` frame at the capture time and, one frame later (the GAP8 computes while the next
+frame is captured; 21 ms ≈ its 20.8 ms inference), sends it as STATEFLY_SUBJECT_POSE over
+the wire, with the capture time as the STM32 knows it. It never sees ``flight/`` state:
+only the world's truth, and it talks to the STM32 only through link bytes.
+"""
+
+from __future__ import annotations
+
+import math
+
+from link.dialect import statefly as mavlink
+from link.endpoint import Endpoint
+from sitl.truth import DroneTruth, Vec3
+
+#: The GAP8's inference time (REFERENCE §1: 48 frames/s).
+INFERENCE_NS = 20_800_000
+
+
+def base_pose(truth: DroneTruth, camera_offset: Vec3, head: Vec3, head_yaw: float
+              ) -> tuple[float, float, float, float]:
+    """The head (x, y, z, phi) in ``base``: origin at the camera, the drone's yaw, level;
+    phi = 0 when the subject faces the drone."""
+    w, qx, qy, qz = truth.quaternion
+    ox, oy, oz = camera_offset
+    cam = (truth.position[0] + (1 - 2 * (qy * qy + qz * qz)) * ox + 2 * (qx * qy - w * qz) * oy
+           + 2 * (qx * qz + w * qy) * oz,
+           truth.position[1] + 2 * (qx * qy + w * qz) * ox + (1 - 2 * (qx * qx + qz * qz)) * oy
+           + 2 * (qy * qz - w * qx) * oz,
+           truth.position[2] + 2 * (qx * qz - w * qy) * ox + 2 * (qy * qz + w * qx) * oy
+           + (1 - 2 * (qx * qx + qy * qy)) * oz)
+    yaw = truth.euler[2]
+    c, s = math.cos(yaw), math.sin(yaw)
+    dx, dy, dz = head[0] - cam[0], head[1] - cam[1], head[2] - cam[2]
+    return (c * dx + s * dy, -s * dx + c * dy, dz, math.remainder(head_yaw - yaw - math.pi, math.tau))
+
+
+class OracleGap8:
+    def __init__(self, endpoint: Endpoint, model: int = mavlink.STATEFLY_MODEL_STATELESS) -> None:
+        self.endpoint = endpoint
+        self.model = model
+        self._pending: list[tuple[int, int, tuple[float, float, float, float]]] = []
+        self._frame_seq = 0
+        self.sent = 0
+
+    def frame(self, t_ns: int, truth: DroneTruth, camera_offset: Vec3, head: Vec3,
+              head_yaw: float) -> tuple[float, float, float, float]:
+        """A camera frame captured at ``t_ns``: send what is due, start on this one.
+        Returns the true base pose of this frame (for the log's /perception/truth)."""
+        for capture_ns, seq, (x, y, z, phi) in self._pending:
+            self.endpoint.send(self.endpoint.mav.statefly_subject_pose_encode(
+                capture_ns // 1000, x, y, z, phi, math.nan, seq, INFERENCE_NS // 1000,
+                self.model, 1))
+            self.sent += 1
+        pose = base_pose(truth, camera_offset, head, head_yaw)
+        self._pending = [(t_ns, self._frame_seq, pose)]
+        self._frame_seq += 1
+        return pose

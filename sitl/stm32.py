@@ -1,0 +1,132 @@
+"""The simulated STM32: ``flight/`` wired to the world's sensors and to its end of the wire.
+
+The world hands over sensor samples (converted here into ``flight.messages``), ticks the
+app every millisecond and takes its PWM back. The STM32 talks to the GAP8 only through
+its :class:`link.endpoint.Endpoint` on the simulated wire; what that end receives is
+tapped (bytes and arrival times) for the ``/link/raw`` log.
+"""
+
+from __future__ import annotations
+
+import math
+
+from flight.app import FlightApp, FlightConfig
+from flight.commander import MissionPlan
+from flight.messages import FlowReading, ImuReading, RangeReading
+from link.dialect import statefly as mavlink
+from link.endpoint import Endpoint
+from link.ids import STM32_COMPONENT, SYSTEM_ID
+from link.wire import SimWire, WireEnd
+from sitl import schemas
+from sitl.flightlog import FlightLogWriter
+from sitl.scenario import Scenario
+from sitl.sensors import FlowSample, ImuSample, RangeSample
+
+#: Unix time at simulated t = 0, for deterministic signing timestamps: 2026-01-01.
+SIM_EPOCH_UNIX_NS = 1_767_225_600 * 1_000_000_000
+_LEVELS = {"info": schemas.LogLevel.INFO, "warning": schemas.LogLevel.WARNING,
+           "error": schemas.LogLevel.ERROR}
+_MODELS = {v: k.removeprefix("STATEFLY_MODEL_").lower() for k, v in vars(mavlink).items()
+           if k.startswith("STATEFLY_MODEL_") and isinstance(v, int)}
+
+
+class TappedEnd:
+    """A wire end whose received bytes are also kept, with arrival times, for the log."""
+
+    def __init__(self, end: WireEnd) -> None:
+        self._end = end
+        self.chunks: list[tuple[list[int], bytes]] = []
+
+    def write(self, data: bytes) -> None:
+        self._end.write(data)
+
+    def read(self, timeout_s: float = 0.0) -> bytes:
+        pieces = self._end.read_timed()
+        if not pieces:
+            return b""
+        for times, data in pieces:
+            self.chunks.append((times.tolist(), data))
+        return b"".join(data for _, data in pieces)
+
+    def close(self) -> None:
+        self._end.close()
+
+
+def mission_plan(scenario: Scenario) -> MissionPlan:
+    m = scenario.mission
+    return MissionPlan(task=m.kind, takeoff_s=m.takeoff_s, takeoff_height_m=m.takeoff_height_m,
+                       task_start_s=m.cnn_enable_s, waypoints_m=m.waypoints_m,
+                       waypoint_period_s=m.waypoint_period_s, land_s=m.land_s)
+
+
+class Stm32:
+    def __init__(self, scenario: Scenario, wire: SimWire) -> None:
+        self.wire = wire
+        self.rx = TappedEnd(wire.a)
+        now = lambda: wire.now_ns  # noqa: E731 - the STM32's clock is simulated time
+        self.endpoint = Endpoint(self.rx, system_id=SYSTEM_ID, component_id=STM32_COMPONENT,
+                                 clock=now, unix_time_ns=lambda: SIM_EPOCH_UNIX_NS + wire.now_ns)
+        self.app = FlightApp(mission_plan(scenario), FlightConfig(estimator=scenario.flight.estimator),
+                             link=self.endpoint)
+
+    def imu(self, sample: ImuSample) -> None:
+        self.app.imu(ImuReading(sample.t_ns, sample.gyro, sample.accel))
+
+    def flow(self, sample: FlowSample) -> None:
+        self.app.flow(FlowReading(sample.t_ns, sample.dpixel_x, sample.dpixel_y, sample.dt_s))
+
+    def range(self, sample: RangeSample) -> None:
+        self.app.range(RangeReading(sample.t_ns, sample.distance_m))
+
+    def tick(self, t_ns: int) -> tuple[int, int, int, int]:
+        return self.app.tick(t_ns).pwm
+
+    @property
+    def crashed(self) -> bool:
+        return self.app.commander.phase == "crashed"
+
+    def log(self, log: FlightLogWriter, t_ns: int, thrust_n) -> None:
+        """The STM32's topics at the truth-log rate."""
+        app = self.app
+        state = app.state
+        if state is not None:
+            log.write("/estimate/state", t_ns, {
+                "roll": state.euler[0], "pitch": state.euler[1], "yaw": state.euler[2],
+                "position": state.position, "velocity": state.velocity,
+                "attitude_var": state.attitude_var, "position_var": state.position_var,
+                "velocity_var": state.velocity_var})
+        sp = app.setpoint
+        log.write("/control/setpoint", t_ns, {
+            "mode": app.commander.phase, "position": sp.position, "velocity": sp.velocity,
+            "yaw": sp.yaw, "yaw_rate": sp.yaw_rate})
+        log.write("/control/motors", t_ns, {"pwm": app.motors.pwm, "thrust_n": thrust_n})
+        target = app.follower.target
+        if target is not None and app.commander.phase == "follow":
+            log.write("/follow/target", t_ns, schemas.pose_in_frame(
+                t_ns, "world", target, (1.0, 0.0, 0.0, 0.0)))
+        for event in app.drain_events():
+            # Logged now (log times never go back); the line's own timestamp is the event's.
+            log.write("/events", t_ns, schemas.log_line(
+                event.t_ns, _LEVELS[event.level], event.message, "stm32"))
+        for f in app.drain_poses():
+            pitch = f["pitch_input"]
+            log.write("/perception/prediction", t_ns, {
+                "x": f["x"], "y": f["y"], "z": f["z"], "phi": f["phi"],
+                "capture_time_ns": f["capture_time_usec"] * 1000,
+                "model": _MODELS.get(f["model"], str(f["model"])),
+                "pitch_input": None if math.isnan(pitch) else pitch,
+                "frame_seq": f["frame_seq"], "valid": bool(f["valid"])})
+
+    def log_link(self, log: FlightLogWriter, t_ns: int, gap8: Endpoint | None) -> None:
+        """/link/raw (what the STM32 received) and /link/stats (both receivers)."""
+        if self.rx.chunks:
+            data = b"".join(d for _, d in self.rx.chunks)
+            log.write("/link/raw", t_ns, {
+                "direction": "gap8_to_stm32", "data": data,
+                "chunk_sizes": [len(d) for _, d in self.rx.chunks],
+                "arrival_ns": [times[-1] for times, _ in self.rx.chunks]})
+            self.rx.chunks.clear()
+        stats = {"gap8_to_stm32": {**self.endpoint.stats.as_dict(), "up": self.endpoint.is_up()}}
+        if gap8 is not None:
+            stats["stm32_to_gap8"] = {**gap8.stats.as_dict(), "up": gap8.is_up()}
+        log.write("/link/stats", t_ns, stats)

@@ -1,0 +1,129 @@
+"""The Frontnet follow behaviour and the commander's state machine, on synthetic inputs."""
+
+import math
+
+import pytest
+
+from flight.commander import Commander, FailsafeConfig, MissionPlan
+from flight.follow import FollowConfig, Follower, SubjectPose
+from flight.messages import StateEstimate
+
+MS = 1_000_000
+
+
+def state(t_ns, position=(0.0, 0.0, 0.5), yaw=0.0, roll=0.0, pitch=0.0, velocity=(0.0, 0.0, 0.0)):
+    q = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+    return StateEstimate(t_ns, position, velocity, q, (roll, pitch, yaw), (0.0, 0.0, 0.0),
+                         (0.0,) * 3, (0.0,) * 3, (0.0,) * 3)
+
+
+def test_pose_is_placed_with_the_state_at_capture_time():
+    follower = Follower(FollowConfig(camera_offset_m=(0.0, 0.0, 0.0)))
+    follower.remember(state(0, position=(0.0, 0.0, 0.5), yaw=0.0))
+    follower.remember(state(100 * MS, position=(5.0, 5.0, 0.5), yaw=math.pi / 2))
+    # Captured at 50 ms: the drone was still at the origin facing +x.
+    assert follower.subject_pose(SubjectPose(50 * MS, 4.0, 1.0, 1.2, 0.0))
+    (x, y, z), facing, _ = follower.subject(50 * MS)
+    assert (x, y, z) == pytest.approx((4.0, 1.0, 1.7))
+    assert math.remainder(facing - math.pi, math.tau) == pytest.approx(0.0)  # faces the drone
+    # The same pose captured at 150 ms is placed with the turned, moved drone.
+    follower2 = Follower(FollowConfig(camera_offset_m=(0.0, 0.0, 0.0)))
+    follower2.remember(state(100 * MS, position=(5.0, 5.0, 0.5), yaw=math.pi / 2))
+    follower2.subject_pose(SubjectPose(150 * MS, 4.0, 1.0, 1.2, 0.0))
+    (x, y, z), facing, _ = follower2.subject(150 * MS)
+    assert (x, y, z) == pytest.approx((4.0, 9.0, 1.7))
+    assert math.remainder(facing - 1.5 * math.pi, math.tau) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_poses_before_any_state_and_invalid_poses_are_ignored():
+    follower = Follower()
+    assert not follower.subject_pose(SubjectPose(10 * MS, 4.0, 0.0, 1.0, 0.0))
+    follower.remember(state(0))
+    assert not follower.subject_pose(SubjectPose(10 * MS, 4.0, 0.0, 1.0, 0.0, valid=False))
+    assert follower.subject(10 * MS) is None and follower.last_valid_ns is None
+
+
+def test_setpoint_approaches_to_1_3_m_in_front_with_limited_speed_and_yaw_rate():
+    cfg = FollowConfig(camera_offset_m=(0.0, 0.0, 0.0))
+    follower = Follower(cfg)
+    here = state(0, position=(0.0, 0.0, 0.5), yaw=0.3)
+    follower.remember(here)
+    # Subject 6 m ahead along the drone's yaw... placed so its head is at (6, 0, 1.7).
+    c, s = math.cos(0.3), math.sin(0.3)
+    follower.subject_pose(SubjectPose(0, c * 6.0, -s * 6.0, 1.2, -0.3))
+    sp = follower.setpoint(0, here)
+    assert follower.target == pytest.approx((6.0 - 1.3, 0.0, 1.7), abs=1e-9)
+    assert math.hypot(sp.velocity[0], sp.velocity[1]) == pytest.approx(1.2)  # capped
+    assert sp.velocity[2] == pytest.approx(0.8)                              # capped
+    expected_rate = math.remainder(math.atan2(0.0, 6.0) - 0.3, math.tau) / 0.5
+    assert sp.yaw_rate == pytest.approx(expected_rate)
+    near = state(0, position=(4.6, 0.0, 1.65), yaw=0.0)
+    sp = follower.setpoint(0, near)
+    assert sp.velocity == pytest.approx((0.1, 0.0, 0.05))  # Δp / 1 s, uncapped
+
+
+def test_constant_velocity_filter_tracks_a_walking_subject():
+    follower = Follower(FollowConfig(camera_offset_m=(0.0, 0.0, 0.0)))
+    follower.remember(state(0, position=(0.0, 0.0, 0.5)))
+    for k in range(100):  # 2 s at 50 Hz, walking +y at 0.5 m/s
+        t = k * 20 * MS
+        follower.subject_pose(SubjectPose(t, 5.0, 0.5 * t / 1e9, 1.2, 0.0))
+    (x, y, _), _, (vx, vy, _) = follower.subject(99 * 20 * MS)
+    assert y == pytest.approx(0.5 * 1.98, abs=0.02)
+    assert vy == pytest.approx(0.5, abs=0.05) and vx == pytest.approx(0.0, abs=0.05)
+
+
+def _run(commander, follower, until_s, *, link_ns=lambda t: t, pose_every=None,
+         diverged=lambda t: False,
+         z=lambda t: 0.01 if t < 1e9 else 0.5, tilt=0.0):
+    phases = []
+    for k in range(int(until_s * 100)):
+        t = k * 10 * MS
+        s = state(t, position=(0.0, 0.0, z(t)), roll=tilt)
+        follower.remember(s)
+        if pose_every is not None and pose_every(t):
+            follower.subject_pose(SubjectPose(t, 5.0, 0.0, 1.2, 0.0))
+        commander.update(t, s, link_up_since_ns=link_ns(t), estimator_diverged=diverged(t))
+        if not phases or phases[-1] != commander.phase:
+            phases.append(commander.phase)
+    return phases
+
+
+def test_follow_mission_then_pose_loss_holds_then_link_loss_lands():
+    plan = MissionPlan(task="follow", takeoff_s=0.5, task_start_s=3.0)
+    follower = Follower()
+    commander = Commander(plan, follower, FailsafeConfig())
+    poses_until = 6.0
+    link_until = 6.0
+    phases = _run(commander, follower, 12.0,
+                  link_ns=lambda t: t if t < link_until * 1e9 else int(link_until * 1e9),
+                  pose_every=lambda t: t < poses_until * 1e9,
+                  z=lambda t: 0.5 if 1e9 <= t < 10.0e9 else 0.01)
+    assert phases == ["idle", "takeoff", "hover", "follow", "hold", "land", "landed"]
+    messages = [e.message for e in commander.drain_events()]
+    assert any("no valid pose for 750 ms" in m for m in messages)
+    assert any("link to the GAP8 down" in m for m in messages)
+
+
+def test_tilt_beyond_60_degrees_cuts_the_motors_for_good():
+    commander = Commander(MissionPlan(), Follower())
+    phases = _run(commander, commander.follower, 2.0, tilt=math.radians(70))
+    assert phases[-1] == "crashed" and not commander.setpoint.armed
+
+
+def test_a_diverged_estimator_lands():
+    commander = Commander(MissionPlan(task="hover"), Follower())
+    phases = _run(commander, commander.follower, 4.0, diverged=lambda t: t > 3e9)
+    assert phases == ["idle", "takeoff", "hover", "land"]
+    assert any("estimator diverged" in e.message for e in commander.drain_events())
+
+
+def test_process_noise_is_filterpys_piecewise_white_noise():
+    import numpy as np
+    from filterpy.common import Q_discrete_white_noise
+
+    from flight.follow import _ConstantVelocity
+    axis = _ConstantVelocity(0.012, 16.0, angle=False)
+    axis.update(0, 1.0)
+    axis.predict_to(21 * MS)
+    assert np.allclose(axis.kf.Q, Q_discrete_white_noise(dim=2, dt=0.021, var=16.0))
