@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -115,6 +116,9 @@ class World:
             self.pwm = (hover, hover, hover, hover)
             self.airframe.settle_motors(self.pwm)
         self.crashed = False
+        #: Extra consumers of every sensor sample: ``tap(kind, sample)`` with kind "imu",
+        #: "flow" or "range" (e.g. estimators riding along on a flight for evaluation).
+        self.taps: list[Callable[[str, object], None]] = []
         self._truth: DroneTruth | None = None
         self._imu_batch: list = []
         self._mission_phase = "idle"
@@ -171,6 +175,8 @@ class World:
         sample = self.imu.sample(t_ns, self.airframe.inertial())
         if self.stm32 is not None:
             self.stm32.imu(sample)
+        for tap in self.taps:
+            tap("imu", sample)
         if self.log is not None:
             batch = self._imu_batch
             batch.append(sample)
@@ -255,8 +261,11 @@ class World:
     def _flow(self, t_ns: int) -> None:
         truth = self.truth()
         sample = self.flow.sample(t_ns, truth, truth.position[2], 1.0 / self.scenario.sensors.flow.rate_hz)
-        if sample is not None and self.stm32 is not None:
-            self.stm32.flow(sample)
+        if sample is not None:
+            if self.stm32 is not None:
+                self.stm32.flow(sample)
+            for tap in self.taps:
+                tap("flow", sample)
         if sample is not None and self.log is not None:
             self.log.write("/sensors/flow", t_ns, {"t_ns": t_ns, "dpixel_x": sample.dpixel_x,
                                                     "dpixel_y": sample.dpixel_y, "dt_s": sample.dt_s})
@@ -264,8 +273,11 @@ class World:
     def _range(self, t_ns: int) -> None:
         truth = self.truth()
         sample = self.range.sample(t_ns, truth, truth.position[2])
-        if sample is not None and self.stm32 is not None:
-            self.stm32.range(sample)
+        if sample is not None:
+            if self.stm32 is not None:
+                self.stm32.range(sample)
+            for tap in self.taps:
+                tap("range", sample)
         if self.log is not None:
             self.log.write("/sensors/range", t_ns, {
                 "t_ns": t_ns, "distance_m": None if sample is None else sample.distance_m})

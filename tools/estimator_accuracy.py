@@ -1,12 +1,10 @@
 """How well the STM32 app's estimators track the truth in a SITL flight.
 
-The truth-fed test pilot (``sitl.testpilot``) flies a built-in scenario on the JSBSim
-airframe, so the trajectory does not depend on the estimators; they are fed the simulated
-sensors at the firmware's rates (IMU 1 kHz, prediction and flow 100 Hz, ToF 40 Hz) and
-compared with the truth at 100 Hz. The sensors draw their noise from the same
-``SeedSequence`` streams as ``sitl.world.World``, so the samples are the ones a World run of
-the scenario produces. Several estimators can ride along on one flight: they see the
-same samples.
+The truth-fed test pilot (``sitl.testpilot``) flies a built-in scenario in the SITL
+world, so the trajectory does not depend on the estimators; they ride along on the world's
+own sensor samples (``World.taps``: IMU 1 kHz, flow 100 Hz, ToF 40 Hz), predict at 100 Hz
+and are compared with the truth at 100 Hz. Several estimators can ride along on one
+flight: they see the same samples.
 
     python -m tools.estimator_accuracy [--scenario waypoints] [--json]
 
@@ -20,17 +18,12 @@ import json
 import math
 from collections.abc import Sequence
 
-import numpy as np
-
 from flight.estimator.base import ESTIMATORS, Estimator, make_estimator
 from flight.messages import FlowReading, ImuReading, RangeReading, StateEstimate
-from sitl.airframe import Airframe, AirframeParams
-from sitl.clock import LockstepClock, period_ns
+from sitl.clock import period_ns
 from sitl.scenario import Scenario, load_scenario
-from sitl.sensors import Flow, Imu, Range
-from sitl.testpilot import TestPilot
 from sitl.truth import DroneTruth
-from sitl.world import RNG_STREAMS
+from sitl.world import World
 
 #: Errors are averaged from this long (s) after the estimator became ready: the EKF starts
 #: with z = 0 and v = 0 while the drone is already climbing (the scenario takes off at
@@ -42,96 +35,35 @@ COMPARE_RATE_HZ = 100.0
 
 def fly(scenario: Scenario, estimators: dict[str, Estimator]
         ) -> tuple[list[DroneTruth], dict[str, list[StateEstimate | None]]]:
-    """Fly ``scenario`` with the test pilot, feeding every estimator; returns the truth and
-    each estimator's estimate (None while not ready) at :data:`COMPARE_RATE_HZ`."""
-    mission = scenario.mission
-    if mission.kind not in ("hover", "waypoints"):
+    """Fly ``scenario`` in the world with the test pilot, every estimator riding along on
+    the world's own sensor samples; returns the truth and each estimator's estimate (None
+    while not ready) at :data:`COMPARE_RATE_HZ`."""
+    if scenario.mission.kind not in ("hover", "waypoints"):
         raise ValueError(f"scenario {scenario.name!r}: only hover and waypoints missions "
-                         f"fly without a subject, not {mission.kind!r}")
-    seeds = np.random.SeedSequence(scenario.seed).spawn(len(RNG_STREAMS))
-    rngs = dict(zip(RNG_STREAMS, (np.random.default_rng(s) for s in seeds)))
-    step_ns = period_ns(scenario.physics_rate_hz)
-    clock = LockstepClock(step_ns)
-    params = AirframeParams()
-    airframe = Airframe(params, dt_s=step_ns / 1e9, position=scenario.drone.position_m,
-                        yaw=scenario.drone.yaw_rad)
-    sensors = scenario.sensors
-    imu = Imu(sensors.imu, rngs["imu"])
-    flow = Flow(sensors.flow, rngs["flow"])
-    tof = Range(sensors.range, rngs["range"])
-    pilot = TestPilot(params)
-    pilot.target_yaw = scenario.drone.yaw_rad
-    flow_dt = 1.0 / sensors.flow.rate_hz
-    start = scenario.drone.position_m
-    pwm = [(0, 0, 0, 0)]
-    cache: list[DroneTruth] = []
+                         f"fly without a subject, not {scenario.mission.kind!r}")
+    world = World(scenario, None, pilot="test")
+    feed = list(estimators.values())
     truths: list[DroneTruth] = []
     outputs: dict[str, list[StateEstimate | None]] = {name: [] for name in estimators}
-    feed = list(estimators.values())
+    readers = {"imu": lambda s: ImuReading(s.t_ns, s.gyro, s.accel),
+               "flow": lambda s: FlowReading(s.t_ns, s.dpixel_x, s.dpixel_y, s.dt_s),
+               "range": lambda s: RangeReading(s.t_ns, s.distance_m)}
 
-    def truth() -> DroneTruth:
-        if not cache or cache[0].t_ns != airframe.t_ns:
-            cache[:] = [airframe.truth()]
-        return cache[0]
-
-    def physics(t: int) -> None:
-        airframe.step(pwm[0])
-        sample = imu.sample(t, airframe.inertial())
-        reading = ImuReading(t, sample.gyro, sample.accel)
+    def tap(kind: str, sample) -> None:
+        reading = readers[kind](sample)
         for e in feed:
-            e.imu(reading)
+            getattr(e, kind)(reading)
 
-    def control(t: int) -> None:
-        pwm[0] = pilot.command(truth())
-
-    def fly_mission(t: int) -> None:
-        s = t / 1e9
-        if s < mission.takeoff_s:
-            return
-        pilot.armed = True
-        pilot.target = (start[0], start[1], start[2] + mission.takeoff_height_m)
-        if mission.kind == "waypoints" and s >= mission.cnn_enable_s:
-            index = min(int((s - mission.cnn_enable_s) / mission.waypoint_period_s),
-                        len(mission.waypoints_m) - 1)
-            pilot.target = mission.waypoints_m[index]
-
-    def predict(t: int) -> None:
-        for e in feed:
-            # The supervisor's "flying": motors above idle, i.e. the pilot armed.
-            e.flying = pilot.armed
-            e.predict(t)
-
-    def flow_task(t: int) -> None:
-        tr = truth()
-        sample = flow.sample(t, tr, tr.position[2], flow_dt)
-        if sample is not None:
-            reading = FlowReading(t, sample.dpixel_x, sample.dpixel_y, sample.dt_s)
-            for e in feed:
-                e.flow(reading)
-
-    def range_task(t: int) -> None:
-        tr = truth()
-        sample = tof.sample(t, tr, tr.position[2])
-        if sample is not None:
-            reading = RangeReading(t, sample.distance_m)
-            for e in feed:
-                e.range(reading)
-
-    def record(t: int) -> None:
-        truths.append(truth())
+    def predict_and_record(t: int) -> None:
+        truths.append(world.truth())
         for name, e in estimators.items():
+            e.flying = world.pilot.armed  # the supervisor's "flying": motors above idle
+            e.predict(t)
             outputs[name].append(e.estimate() if e.ready else None)
 
-    # The World's order within a tick (physics, control, mission, sensors), with the
-    # prediction before the measurements of the same tick, as the firmware's loop.
-    clock.add_task("physics", step_ns, physics)
-    clock.add_task("control", period_ns(500), control)
-    clock.add_task("mission", period_ns(100), fly_mission)
-    clock.add_task("predict", period_ns(100), predict)
-    clock.add_task("flow", period_ns(sensors.flow.rate_hz), flow_task)
-    clock.add_task("range", period_ns(sensors.range.rate_hz), range_task)
-    clock.add_task("record", period_ns(COMPARE_RATE_HZ), record)
-    clock.run_until(round(scenario.duration_s * 1e9))
+    world.taps.append(tap)
+    world.clock.add_task("estimators", period_ns(COMPARE_RATE_HZ), predict_and_record)
+    world.run()
     return truths, outputs
 
 
