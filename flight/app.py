@@ -42,9 +42,8 @@ from flight.mixer import mix
 from link.dialect import statefly as mavlink
 from link.endpoint import Endpoint
 
-TICK_NS = 1_000_000           # the stabilizer loop: 1 kHz
-SLOW_EVERY = 10               # 100 Hz: estimator prediction, commander, link
-CONTROL_EVERY = 2             # 500 Hz: attitude and rate loops, mixer
+SLOW_PERIOD_NS = 10_000_000   # 100 Hz: estimator prediction, commander, link
+CONTROL_PERIOD_NS = 2_000_000  # 500 Hz: attitude and rate loops, mixer
 
 
 @dataclass(frozen=True)
@@ -64,7 +63,6 @@ class FlightApp:
         self.commander = Commander(plan, self.follower, config.failsafe)
         self.controller = CascadeController(config.gains)
         self.link = link
-        self._ticks = 0
         self.state: StateEstimate | None = None
         self.setpoint = Setpoint(0, armed=False)
         self.control = Control(0.0, 0.0, 0.0, 0.0)
@@ -87,12 +85,12 @@ class FlightApp:
     # -- the loop -----------------------------------------------------------------------------
 
     def tick(self, t_ns: int) -> MotorCommand:
-        """One stabilizer iteration at ``t_ns`` (call every millisecond, after the IMU)."""
-        tick = self._ticks
-        self._ticks += 1
-        if tick % SLOW_EVERY == 0:
+        """One stabilizer iteration at ``t_ns`` (call every millisecond, after the IMU).
+        The slower modules run on whole multiples of their periods of the STM32 clock, so
+        an estimate's time stamp is a multiple of 10 ms."""
+        if t_ns % SLOW_PERIOD_NS == 0:
             self._slow(t_ns)
-        if tick % CONTROL_EVERY == 0 and self.state is not None:
+        if t_ns % CONTROL_PERIOD_NS == 0 and self.state is not None:
             self.control = self.controller.update(t_ns, self.setpoint, self.estimator.estimate())
             self.motors = mix(self.control)
             # The firmware's quadIsFlying: the estimator stops pulling roll/pitch to level.

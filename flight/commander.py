@@ -132,8 +132,11 @@ class Commander:
             self._climb_z = min(hover_z, self._climb_z + fs.climb_speed_mps / 100.0)
             if self._climb_z >= hover_z and abs(state.position[2] - hover_z) < 0.05:
                 self._go(t_ns, "hover", "hovering")
+            # The ramp's speed as feed-forward: without it the position loop lags the ramp
+            # and its integrator winds up, overshooting the hover height for seconds.
+            climbing = fs.climb_speed_mps if self._climb_z < hover_z else 0.0
             self.setpoint = Setpoint(t_ns, position=(home[0], home[1], self._climb_z),
-                                     yaw=self._hold_yaw)
+                                     velocity=(0.0, 0.0, climbing), yaw=self._hold_yaw)
             return self.setpoint
         if phase == "hover":
             if t >= plan.task_start_s and plan.task != "hover":
@@ -176,7 +179,9 @@ class Commander:
             self.setpoint = Setpoint(t_ns, armed=False)
             return self.setpoint
         hold = self._hold or state.position
-        self.setpoint = Setpoint(t_ns, position=(hold[0], hold[1], self._land_z), yaw=self._hold_yaw)
+        sinking = -fs.land_speed_mps if self._land_z > 0.0 else 0.0
+        self.setpoint = Setpoint(t_ns, position=(hold[0], hold[1], self._land_z),
+                                 velocity=(0.0, 0.0, sinking), yaw=self._hold_yaw)
         return self.setpoint
 
     def drain_events(self) -> list[Event]:

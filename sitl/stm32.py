@@ -3,7 +3,7 @@
 The world hands over sensor samples (converted here into ``flight.messages``), ticks the
 app every millisecond and takes its PWM back. The STM32 talks to the GAP8 only through
 its :class:`link.endpoint.Endpoint` on the simulated wire; what that end receives is
-tapped (bytes and arrival times) for the ``/link/raw`` log.
+tapped (bytes and arrival times) for the ``/link/raw`` log (:mod:`sitl.linklog`).
 """
 
 from __future__ import annotations
@@ -16,9 +16,10 @@ from flight.messages import FlowReading, ImuReading, RangeReading
 from link.dialect import statefly as mavlink
 from link.endpoint import Endpoint
 from link.ids import STM32_COMPONENT, SYSTEM_ID
-from link.wire import SimWire, WireEnd
+from link.wire import SimWire
 from sitl import schemas
 from sitl.flightlog import FlightLogWriter
+from sitl.linklog import TappedEnd
 from sitl.scenario import Scenario
 from sitl.sensors import FlowSample, ImuSample, RangeSample
 
@@ -28,28 +29,6 @@ _LEVELS = {"info": schemas.LogLevel.INFO, "warning": schemas.LogLevel.WARNING,
            "error": schemas.LogLevel.ERROR}
 _MODELS = {v: k.removeprefix("STATEFLY_MODEL_").lower() for k, v in vars(mavlink).items()
            if k.startswith("STATEFLY_MODEL_") and isinstance(v, int)}
-
-
-class TappedEnd:
-    """A wire end whose received bytes are also kept, with arrival times, for the log."""
-
-    def __init__(self, end: WireEnd) -> None:
-        self._end = end
-        self.chunks: list[tuple[list[int], bytes]] = []
-
-    def write(self, data: bytes) -> None:
-        self._end.write(data)
-
-    def read(self, timeout_s: float = 0.0) -> bytes:
-        pieces = self._end.read_timed()
-        if not pieces:
-            return b""
-        for times, data in pieces:
-            self.chunks.append((times.tolist(), data))
-        return b"".join(data for _, data in pieces)
-
-    def close(self) -> None:
-        self._end.close()
 
 
 def mission_plan(scenario: Scenario) -> MissionPlan:
@@ -116,17 +95,3 @@ class Stm32:
                 "model": _MODELS.get(f["model"], str(f["model"])),
                 "pitch_input": None if math.isnan(pitch) else pitch,
                 "frame_seq": f["frame_seq"], "valid": bool(f["valid"])})
-
-    def log_link(self, log: FlightLogWriter, t_ns: int, gap8: Endpoint | None) -> None:
-        """/link/raw (what the STM32 received) and /link/stats (both receivers)."""
-        if self.rx.chunks:
-            data = b"".join(d for _, d in self.rx.chunks)
-            log.write("/link/raw", t_ns, {
-                "direction": "gap8_to_stm32", "data": data,
-                "chunk_sizes": [len(d) for _, d in self.rx.chunks],
-                "arrival_ns": [times[-1] for times, _ in self.rx.chunks]})
-            self.rx.chunks.clear()
-        stats = {"gap8_to_stm32": {**self.endpoint.stats.as_dict(), "up": self.endpoint.is_up()}}
-        if gap8 is not None:
-            stats["stm32_to_gap8"] = {**gap8.stats.as_dict(), "up": gap8.is_up()}
-        log.write("/link/stats", t_ns, stats)

@@ -44,6 +44,7 @@ from sitl import schemas
 from sitl.airframe import Airframe, AirframeParams
 from sitl.clock import LockstepClock, period_ns
 from sitl.flightlog import FlightLogWriter
+from sitl.linklog import TappedEnd, write_raw, write_stats
 from sitl.oracle import OracleGap8
 from sitl.rotation import tilt, yaw_quat
 from sitl.scenario import Scenario
@@ -105,7 +106,8 @@ class World:
         self.wire = SimWire(scenario.link.baud, scenario.link.faults(), seed=int(
             rngs["wire"].integers(2**63)))
         self.stm32 = Stm32(scenario, self.wire) if pilot == "flight" else None
-        self.gap8 = Endpoint(self.wire.b, system_id=SYSTEM_ID, component_id=GAP8_COMPONENT,
+        self.gap8_rx = TappedEnd(self.wire.b)
+        self.gap8 = Endpoint(self.gap8_rx, system_id=SYSTEM_ID, component_id=GAP8_COMPONENT,
                              clock=lambda: self.wire.now_ns,
                              unix_time_ns=lambda: SIM_EPOCH_UNIX_NS + self.wire.now_ns)
         self.oracle = OracleGap8(self.gap8) if (
@@ -209,7 +211,9 @@ class World:
             self._event(t_ns, schemas.LogLevel.ERROR, "world: the drone tipped over")
 
     def _log_link(self, t_ns: int) -> None:
-        self.stm32.log_link(self.log, t_ns, self.gap8)
+        write_raw(self.log, t_ns, "stm32_to_gap8", self.gap8_rx)
+        write_raw(self.log, t_ns, "gap8_to_stm32", self.stm32.rx)
+        write_stats(self.log, t_ns, self.stm32.endpoint, self.gap8)
 
     def _control(self, t_ns: int) -> None:
         truth = self.truth()
