@@ -7,7 +7,9 @@ machine noise hits every case alike, and the median is reported:
 * airframe: plus the motors and the Python side of the airframe (``step`` + ``inertial``);
 * world, open loop: physics, IMU/flow/range and the full MCAP log, motors held at the
   hover PWM with the drone started in the air (no controller: what issue 3 measures);
-* world, test pilot: the same with the truth-fed test pilot flying the hover scenario.
+* world, test pilot: the same with the truth-fed test pilot flying the hover scenario;
+* world, flight stack: the STM32 app (EKF, cascaded PID, commander) flying the hover
+  scenario on its sensors, with the link to a silent GAP8.
 
 Target (issue 3): the world without perception ≥ 50x real time on one core. Anchors from
 REFERENCE §10: PX4 lockstep SITL 6–10x, gym-pybullet-drones ~16x (both without a camera).
@@ -65,6 +67,7 @@ def run_bench(duration_s: float = 10.0, repeats: int = 3) -> dict:
         "airframe (JSBSim + motors)": lambda folder: _airframe(duration_s),
         "world, open loop (physics + sensors + log)": lambda folder: _world(duration_s, None, folder),
         "world + truth-fed test pilot": lambda folder: _world(duration_s, "test", folder),
+        "world + flight stack (EKF, PID, link)": lambda folder: _world(duration_s, "flight", folder),
     }
     walls: dict[str, list[float]] = {name: [] for name in cases}
     with tempfile.TemporaryDirectory() as tmp:

@@ -131,7 +131,8 @@ class World:
         self.log: FlightLogWriter | None = None
         if log_path is not None:
             meta = {"scenario": scenario.to_dict(), "subject": scenario.subject.id,
-                    "model": "none", "seed": scenario.seed, **(metadata or {})}
+                    "model": "oracle" if self.oracle is not None else "none",
+                    "seed": scenario.seed, **(metadata or {})}
             self.log = FlightLogWriter(log_path, meta)
         self._add_tasks()
 

@@ -53,7 +53,7 @@ def test_bench_reports_every_case():
     assert result.returncode == 0, result.stderr
     report = json.loads(result.stdout)
     assert [row["case"] for row in report["rows"]][0] == "bare JSBSim loop"
-    assert len(report["rows"]) == 4 and report["target_realtime_factor"] == 50.0
+    assert len(report["rows"]) == 5 and report["target_realtime_factor"] == 50.0
 
 
 def test_ctrl_c_finishes_the_log_cleanly(tmp_path):
