@@ -1,0 +1,240 @@
+"""Synthetic PULP-Frontnet training data: rendered frames of procedurally generated subjects
+with their head pose in the drone's base frame (``perception dataset``).
+
+This module is the one place ``perception`` uses ``sitl``: offline data generation, as a
+team records data in the real world. The node and the models never import it.
+
+Sampling (per sample unless noted; all from numpy Generators seeded by ``seed``):
+
+* subjects: :data:`N_SUBJECTS` identities, ids 0..16, from a FIXED seed
+  (:data:`SUBJECTS_SEED`, so subject 14 is the same person in every dataset); height
+  1.50-1.95 m, build 0.8-1.2, kneeling style, skin/hair/clothing colours. Ids
+  :data:`TEST_SUBJECTS` are held out for test; sample i shows subject ``i % 17``.
+* room (per chunk of :data:`CHUNK` samples): size 8-15 x 8-15 m, height 2.5-3.5 m, look and
+  lighting from ``Room.with_random_look``; camera exposure 0.75-1.3, gain 0.8-1.25, read
+  noise 1-4 grey levels, lens blur 0.3-0.8 px; plus a per-sample brightness x0.85-1.15.
+* drone: height 0.3-1.8 m, pitch +-20 deg, roll +-10 deg, yaw uniform.
+* subject: horizontal distance camera to head 0.5-7 m (uniform), bearing from the
+  camera's heading uniform within +-(HFOV/2 + 5 deg) (sometimes partly out of view),
+  facing yaw uniform, posture 0 (standing) w.p. 0.3, 1 (kneeling) w.p. 0.2, else
+  uniform in [0, 1]. Drone and subject are placed at random inside the room, >= 0.5 m from
+  the walls.
+
+Determinism: chunk k draws from ``SeedSequence(seed, spawn_key=(k,))``, so the data depend
+on the seed and ``n`` only, never on the worker count.
+
+Labels: ``sitl.oracle.base_pose`` of the head at render time, from a ``DroneTruth`` of the
+rendered attitude and the camera config's mount offset.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from perception.data import DatasetWriter, wrap_angle
+from sitl.camera import DEFAULT_CAMERA, CameraConfig, CameraModel, camera_pose
+from sitl.oracle import base_pose
+from sitl.render import render
+from sitl.room import Room
+from sitl.rotation import quat_from_euler
+from sitl.scene import Scene
+from sitl.subject import SubjectPose, SubjectSpec, body
+from sitl.truth import DroneTruth
+
+DATA_VERSION = "statefly-render-1"
+N_SUBJECTS = 17
+TEST_SUBJECTS = (14, 15, 16)
+SUBJECTS_SEED = 20240517
+CHUNK = 64                      # samples per room look / per work item
+
+DISTANCE_M = (0.5, 7.0)
+DRONE_HEIGHT_M = (0.3, 1.8)
+PITCH_RAD = math.radians(20.0)
+ROLL_RAD = math.radians(10.0)
+BEARING_MARGIN_RAD = math.radians(5.0)
+P_STANDING, P_KNEELING = 0.3, 0.2
+ROOM_SIZE_M = (8.0, 15.0)
+ROOM_HEIGHT_M = (2.5, 3.5)
+WALL_MARGIN_M = 0.5
+
+_ZERO3 = (0.0, 0.0, 0.0)
+
+
+def _colour(rng: np.random.Generator, lo: float = 0.05, hi: float = 0.95):
+    return tuple(float(c) for c in rng.uniform(lo, hi, 3))
+
+
+def make_subjects(n: int = N_SUBJECTS, seed: int = SUBJECTS_SEED) -> tuple[SubjectSpec, ...]:
+    """`n` procedural identities, ids 0..n-1 (deterministic for `seed`)."""
+    rng = np.random.default_rng(seed)
+    specs = []
+    for i in range(n):
+        tone = float(rng.uniform(0.25, 0.95))          # skin: brown to pale
+        skin = (min(1.0, tone * 1.0), tone * 0.78, tone * 0.62)
+        hair_g = float(rng.uniform(0.03, 0.7))
+        hair = (hair_g, hair_g * 0.75, hair_g * 0.5)
+        shirt = _colour(rng)
+        sleeve = skin if rng.random() < 0.4 else shirt
+        specs.append(SubjectSpec(
+            id=i, height_m=float(rng.uniform(1.50, 1.95)), build=float(rng.uniform(0.8, 1.2)),
+            skin_rgb=skin, hair_rgb=hair, shirt_rgb=shirt, sleeve_rgb=sleeve,
+            trousers_rgb=_colour(rng), shoes_rgb=_colour(rng, 0.02, 0.9),
+            kneel_thigh_lean_rad=float(rng.uniform(math.radians(10.0), math.radians(50.0)))))
+    return tuple(specs)
+
+
+SUBJECTS = make_subjects()
+
+
+def _hfov_half(config: CameraConfig) -> float:
+    return math.atan2(config.width_px / 2.0, config.focal_px)
+
+
+def generate_chunk(seed: int, index: int, n: int, config: CameraConfig = DEFAULT_CAMERA,
+                   return_scenes: bool = False):
+    """Samples ``index*CHUNK .. index*CHUNK + n`` of the dataset for `seed`: frames (uint8
+    n x H x W), labels (float32 n x 4), state (float32 n x 2: pitch, roll), subject
+    (int16 n). With `return_scenes`, also a list of (Scene, CameraPose, CameraConfig,
+    (roll, pitch, yaw)) as rendered."""
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index,)))
+    # Per chunk: room geometry and look, camera sensor.
+    sx, sy = rng.uniform(*ROOM_SIZE_M, 2)
+    room = Room(size_x_m=float(sx), size_y_m=float(sy),
+                height_m=float(rng.uniform(*ROOM_HEIGHT_M)),
+                origin_x_m=float(-sx / 2), origin_y_m=float(-sy / 2)).with_random_look(rng)
+    cam_cfg = replace(config, exposure=float(rng.uniform(0.75, 1.3)),
+                      gain=float(rng.uniform(0.8, 1.25)),
+                      read_noise_grey=float(rng.uniform(1.0, 4.0)),
+                      blur_sigma_px=float(rng.uniform(0.3, 0.8)))
+    sensor = CameraModel(cam_cfg)
+    mount = cam_cfg.mount_position_m
+    # Per sample, vectorised draws.
+    roll = rng.uniform(-ROLL_RAD, ROLL_RAD, n)
+    pitch = rng.uniform(-PITCH_RAD, PITCH_RAD, n)
+    yaw = rng.uniform(-math.pi, math.pi, n)
+    height = rng.uniform(*DRONE_HEIGHT_M, n)
+    dist = rng.uniform(*DISTANCE_M, n)
+    half = _hfov_half(cam_cfg) + BEARING_MARGIN_RAD
+    bearing = yaw + rng.uniform(-half, half, n)
+    facing = rng.uniform(-math.pi, math.pi, n)
+    kind = rng.random(n)
+    posture = np.where(kind < P_STANDING, 0.0,
+                       np.where(kind < P_STANDING + P_KNEELING, 1.0, rng.random(n)))
+    place = rng.random((n, 2))
+    brightness = rng.uniform(0.85, 1.15, n).astype(np.float32)
+    first = index * CHUNK
+    subject_ids = (np.arange(first, first + n) % len(SUBJECTS)).astype(np.int16)
+    lo_x, lo_y = room.origin_x_m + WALL_MARGIN_M, room.origin_y_m + WALL_MARGIN_M
+    span_x, span_y = sx - 2 * WALL_MARGIN_M, sy - 2 * WALL_MARGIN_M
+
+    frames = np.empty((n, cam_cfg.height_px, cam_cfg.width_px), np.uint8)
+    labels = np.empty((n, 4), np.float32)
+    scenes = []
+    for i in range(n):
+        q = quat_from_euler(float(roll[i]), float(pitch[i]), float(yaw[i]))
+        # Camera-to-head horizontal offset; the camera is ~3 cm from the drone's centre,
+        # so place the drone, then the subject relative to the camera.
+        dx, dy = dist[i] * math.cos(bearing[i]), dist[i] * math.sin(bearing[i])
+        # Box holding both (camera ≈ drone within mount size): drone x in a range that
+        # keeps drone and subject inside the margins.
+        x_min = lo_x + max(0.0, -dx) + 0.05
+        y_min = lo_y + max(0.0, -dy) + 0.05
+        x_span = max(0.0, span_x - abs(dx) - 0.1)
+        y_span = max(0.0, span_y - abs(dy) - 0.1)
+        drone = (x_min + place[i, 0] * x_span, y_min + place[i, 1] * y_span, float(height[i]))
+        cam = camera_pose(drone, q, cam_cfg)
+        spec = SUBJECTS[subject_ids[i]]
+        pose = SubjectPose(float(cam.position[0] + dx), float(cam.position[1] + dy),
+                           float(facing[i]), float(posture[i]))
+        b = body(spec, pose)
+        scene = Scene(0.0, room, spec, pose, b)
+        image = render(scene, cam, cam_cfg)
+        image *= brightness[i]
+        frames[i] = sensor.capture(image, rng)
+        truth = DroneTruth(0, drone, _ZERO3, q, (float(roll[i]), float(pitch[i]),
+                                                 float(yaw[i])),
+                           _ZERO3, (0.0, 0.0, 9.81), (0.0, 0.0, 0.0, 0.0), False)
+        labels[i] = base_pose(truth, mount, b.head_position, b.head_yaw)
+        if return_scenes:
+            scenes.append((scene, cam, cam_cfg, truth.euler))
+    labels[:, 3] = wrap_angle(labels[:, 3])
+    state = np.stack((pitch, roll), axis=1).astype(np.float32)
+    out = (frames, labels, state, subject_ids)
+    return (*out, scenes) if return_scenes else out
+
+
+def _init_worker() -> None:
+    # One OpenCV thread per process: the pool parallelises over chunks, and OpenCV's own
+    # threads only contend with it (and are slower on 160x160 images anyway).
+    import cv2
+    cv2.setNumThreads(1)
+
+
+def _work(item: tuple[int, int, int]):
+    seed, index, n = item
+    return generate_chunk(seed, index, n)
+
+
+def _chunks(n: int, seed: int):
+    for index, start in enumerate(range(0, n, CHUNK)):
+        yield seed, index, min(CHUNK, n - start)
+
+
+def meta() -> dict:
+    return {
+        "generator": "perception.dataset", "chunk": CHUNK,
+        "subjects_seed": SUBJECTS_SEED,
+        "subjects": [{"id": s.id, "height_m": round(s.height_m, 4),
+                      "build": round(s.build, 4)} for s in SUBJECTS],
+        "distance_m": DISTANCE_M, "drone_height_m": DRONE_HEIGHT_M,
+        "pitch_deg": math.degrees(PITCH_RAD), "roll_deg": math.degrees(ROLL_RAD),
+        "posture": {"p_standing": P_STANDING, "p_kneeling": P_KNEELING},
+        "room_size_m": ROOM_SIZE_M, "room_height_m": ROOM_HEIGHT_M,
+    }
+
+
+def generate(out: str | os.PathLike, n: int, seed: int, workers: int = 1,
+             progress: bool = True) -> dict:
+    """Render `n` samples for `seed` into the dataset directory `out` (see
+    ``perception.data``); returns the manifest. The data do not depend on `workers`."""
+    if n < 1:
+        raise ValueError(f"n must be >= 1, got {n}")
+    if n < N_SUBJECTS:
+        raise ValueError(f"n must be >= {N_SUBJECTS} (one sample per subject at least)")
+    writer = DatasetWriter(Path(out), seed=seed, data_version=DATA_VERSION, meta=meta(),
+                           test_subjects=TEST_SUBJECTS)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=n, unit="sample", desc="dataset", smoothing=0.1)
+    items = _chunks(n, seed)
+    import cv2
+    threads = cv2.getNumThreads()
+    try:
+        if workers <= 1:
+            _init_worker()
+            results = map(_work, items)
+            pool = None
+        else:
+            import multiprocessing as mp
+            pool = mp.get_context("fork").Pool(workers, initializer=_init_worker)
+            results = pool.imap(_work, items, chunksize=1)   # ordered
+        try:
+            for frames, labels, state, subject in results:
+                writer.add(frames, labels, state, subject)
+                if bar is not None:
+                    bar.update(len(frames))
+        finally:
+            if pool is not None:
+                pool.terminate()
+                pool.join()
+    finally:
+        cv2.setNumThreads(threads)
+        if bar is not None:
+            bar.close()
+    return writer.close()
