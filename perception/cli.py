@@ -1,8 +1,14 @@
 """``perception``: the GAP8 side of StateFly.
 
     perception table [--json] [--state-size N]
+    perception train --model NAME --data DIR --seed S --out RUN [--epochs N]
+                     [--epoch-samples N] [--max-minutes M] [--threads T]
+                     [--state-size N] [--no-augment] [--quiet]
+    perception eval --model RUN/model.pt --data DIR [--split test] [--json] [--threads T]
+    perception dataset --n N --seed S --out DIR [--workers W] [--quiet]
 
-Exit status: 0 success, 2 bad input (a one-line error on stderr).
+Exit status: 0 success, 2 bad input, a missing or corrupt dataset, model file or run
+directory (a one-line error on stderr).
 """
 
 from __future__ import annotations
@@ -15,6 +21,15 @@ import sys
 
 MAX_STATE_SIZE = 16
 """Upper bound of ``--state-size``: the paper uses 1 (pitch) and 2 (pitch, roll)."""
+
+TRAIN_STATE_SIZES = (1, 2)
+"""State sizes a dataset can feed: pitch, or pitch and roll (its ``state`` columns)."""
+
+MODEL_CHOICES = ("stateless", "single", "fc", "double", "mlp")
+"""``perception.models.MODEL_NAMES``, written out so that ``--help`` and bad input answer
+without importing torch; tests/test_training.py checks that the two agree (as it does for
+the ``train`` defaults below and ``perception.train``'s)."""
+TRAIN_EPOCHS, TRAIN_EPOCH_SAMPLES, TRAIN_MAX_MINUTES = 100, 8192, 30.0
 
 
 class _Parser(argparse.ArgumentParser):
@@ -87,6 +102,92 @@ def cmd_table(args: argparse.Namespace) -> int:
     return 0
 
 
+def _positive(kind: type):
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+        if not value > 0:
+            raise argparse.ArgumentTypeError(f"must be positive, got {text}")
+        return value
+    return parse
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from perception.augment import AugmentConfig
+    from perception.train import TrainConfig, train
+
+    config = TrainConfig(model=args.model, data=Path(args.data), out=Path(args.out),
+                         seed=args.seed, state_size=args.state_size, epochs=args.epochs,
+                         epoch_samples=args.epoch_samples, max_minutes=args.max_minutes,
+                         threads=args.threads,
+                         augment=None if args.no_augment else AugmentConfig())
+    manifest = train(config, command=["perception", *args.argv], progress=not args.quiet)
+    val = manifest["metrics"]["val_l1"]["mean"]
+    r2 = manifest["metrics"]["test"]["r2"]
+    print(f"{args.out}: {manifest['model']} stopped ({manifest['stopped']}) after "
+          f"{manifest['epochs']} epochs, best epoch {manifest['best_epoch']}, val L1 "
+          f"{val:.4f}, test R² " + " ".join(f"{k} {_fmt(v)}" for k, v in r2.items()))
+    return 0
+
+
+def _fmt(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.3f}"
+
+
+def _format_eval(result: dict) -> str:
+    from perception.data import OUTPUTS
+
+    header = ("subject", "n", *(f"MAE {o}" for o in OUTPUTS), *(f"R² {o}" for o in OUTPUTS))
+    rows = [header]
+    for name, m in [("all", result), *result["per_subject"].items()]:
+        rows.append((name, str(m["n"]), *(f"{m['mae'][o]:.3f}" for o in OUTPUTS),
+                     *(_fmt(m["r2"][o]) for o in OUTPUTS)))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(header))]
+    lines = [f"split {result['split']} (central window, real state; MAE in m, phi in rad "
+             f"with wrapped errors)"]
+    lines += ["  ".join(c.rjust(w) for c, w in zip(r, widths)) for r in rows]
+    return "\n".join(lines)
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    import torch
+
+    from perception.data import open_dataset
+    from perception.evaluate import evaluate, load_model
+
+    torch.set_num_threads(args.threads)
+    model = load_model(args.model)
+    result = evaluate(model, open_dataset(args.data), args.split)
+    print(json.dumps(result) if args.json else _format_eval(result))
+    return 0
+
+
+def cmd_dataset(args: argparse.Namespace) -> int:
+    # sitl is imported only here (offline data generation): the node never depends on it.
+    import time
+
+    from perception.data import DataError
+    from perception.dataset import generate
+
+    start = time.perf_counter()
+    try:
+        manifest = generate(args.out, args.n, args.seed, workers=args.workers,
+                            progress=not args.quiet)
+    except (DataError, ValueError, OSError) as exc:
+        sys.stderr.write(f"perception dataset: error: {exc}\n")
+        return 2
+    elapsed = time.perf_counter() - start
+    counts = manifest["split_counts"]
+    print(f"{args.out}: {manifest['n_samples']} samples in {elapsed:.1f} s "
+          f"({manifest['n_samples'] / elapsed:.0f} samples/s, {args.workers} worker(s)); "
+          + ", ".join(f"{k} {v}" for k, v in counts.items()))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="perception",
                      description="StateFly perception: PULP-Frontnet and its vision-state "
@@ -105,13 +206,86 @@ def build_parser() -> argparse.ArgumentParser:
                    help="length of the state input: 1 = pitch (the paper's table, default), "
                         "2 = pitch and roll")
     p.set_defaults(func=cmd_table)
+
+    p = sub.add_parser("train", help="train a model on a dataset (resumable)",
+                       description="Train PULP-Frontnet or a fusion variant: L1 loss, Adam "
+                                   "1e-3, ReduceLROnPlateau, early stopping (patience 15), "
+                                   "batch 64, online augmentation. Rerun the same command to "
+                                   "resume from RUN/checkpoint.pt.")
+    p.add_argument("--model", required=True, choices=MODEL_CHOICES)
+    p.add_argument("--data", required=True, metavar="DIR", help="dataset directory")
+    p.add_argument("--seed", type=int, required=True, metavar="S")
+    p.add_argument("--out", required=True, metavar="RUN", help="run directory")
+    p.add_argument("--epochs", type=_positive(int), default=TRAIN_EPOCHS, metavar="N",
+                   help=f"cap on epochs (default {TRAIN_EPOCHS})")
+    p.add_argument("--epoch-samples", type=_positive(int), default=TRAIN_EPOCH_SAMPLES,
+                   metavar="N", help=f"training samples per epoch (default "
+                                     f"{TRAIN_EPOCH_SAMPLES})")
+    p.add_argument("--max-minutes", type=_positive(float), default=TRAIN_MAX_MINUTES,
+                   metavar="M", help=f"wall-clock budget of this invocation (default "
+                                     f"{TRAIN_MAX_MINUTES:g}); stops cleanly between epochs, "
+                                     f"keeping the best model")
+    p.add_argument("--threads", type=_positive(int), default=2, metavar="T",
+                   help="torch threads (default 2)")
+    p.add_argument("--state-size", type=int, choices=TRAIN_STATE_SIZES, default=1,
+                   metavar="N", help="state input of stateful models: 1 = pitch (default), "
+                                     "2 = pitch and roll")
+    p.add_argument("--no-augment", action="store_true", help="train on central windows")
+    p.add_argument("--quiet", action="store_true", help="no progress bar or epoch lines")
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("eval", help="MAE and R² of a trained model on a dataset split",
+                       description="MAE and R² per output (x, y, z, phi; phi errors wrapped) "
+                                   "on the central window with the real state, overall and "
+                                   "per subject.")
+    p.add_argument("--model", required=True, metavar="PATH",
+                   help="model.pt, or the run directory holding it")
+    p.add_argument("--data", required=True, metavar="DIR", help="dataset directory")
+    p.add_argument("--split", choices=("train", "val", "test"), default="test")
+    p.add_argument("--json", action="store_true",
+                   help='print {"r2": {x, y, z, phi}, "mae": {...}, "n": N, "split": ..., '
+                        '"per_subject": {id: {...}}}')
+    p.add_argument("--threads", type=_positive(int), default=2, metavar="T")
+    p.set_defaults(func=cmd_eval)
+
+    p = sub.add_parser("dataset", help="render a synthetic dataset (frames, labels, state)",
+                       description="Render N samples of procedurally generated subjects in "
+                                   "randomised rooms with their head pose in the drone's base "
+                                   "frame (perception.dataset documents the distributions). "
+                                   "Deterministic for a seed, whatever the worker count.")
+    p.add_argument("--n", type=_positive(int), required=True, metavar="N",
+                   help="number of samples (>= 17: one per subject at least)")
+    p.add_argument("--seed", type=int, required=True, metavar="S")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="dataset directory (must not exist or be empty)")
+    p.add_argument("--workers", type=_positive(int), default=1, metavar="W",
+                   help="worker processes (default 1)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_dataset)
     return parser
 
 
+def _user_errors() -> tuple[type[Exception], ...]:
+    """Exceptions that mean bad input, not a bug: reported in one line, exit status 2.
+    Imported lazily so that ``table`` never loads the training stack."""
+    if "perception.data" not in sys.modules:
+        return ()
+    from perception.data import DataError
+    from perception.evaluate import ModelFileError
+    from perception.train import RunError
+
+    return DataError, ModelFileError, RunError
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else argv
+    args = parser.parse_args(argv)
+    args.argv = argv   # recorded in a run's manifest
     try:
         return args.func(args)
+    except _user_errors() as exc:
+        parser.exit(2, f"{parser.prog} {args.command}: error: {exc}\n")
     except BrokenPipeError:
         # Output piped into e.g. `head`: stop quietly.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())

@@ -1,0 +1,117 @@
+"""Held-out evaluation of a trained model: MAE and R² per output, overall and per subject.
+
+Inputs are what the drone sees in flight: the central 96-row window and the real state
+(no augmentation). Metrics, per output o over the N evaluated samples:
+
+- MAE = mean |e|, with e = prediction - label, and for phi e wrapped to (-pi, pi] (an
+  error of 2 pi - 0.1 rad is an error of 0.1 rad);
+- R² = 1 - SS_res / SS_tot, SS_res = sum e², SS_tot = sum (label - mean label)²; for phi
+  SS_tot uses the plain mean of the wrapped labels (the paper's offline metric). A constant
+  output (SS_tot = 0) has no R²: None.
+
+Also the model file format (``model.pt``, written by training): a ``torch.save`` of
+``{"format": MODEL_FORMAT, "model": name, "state_size": s, "state_dict": ...}`` with
+s = 0 for the stateless model, loadable with ``torch.load(weights_only=True)``.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from perception.augment import central_batch
+from perception.data import OUTPUTS, Dataset, wrap_angle
+from perception.models import MODEL_NAMES, Frontnet, build_model
+
+MODEL_FORMAT = "statefly-frontnet-model/1"
+EVAL_BATCH = 256
+
+
+class ModelFileError(Exception):
+    """A model file is missing, unreadable or not a StateFly model (one-line message)."""
+
+
+def save_model(model: Frontnet, path: Path, **extra: object) -> None:
+    """Write ``model`` to ``path`` atomically (module docstring); ``extra`` is recorded too."""
+    state_dict = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save({"format": MODEL_FORMAT, "model": model.name, "state_size": model.state_size,
+                "state_dict": state_dict, **extra}, tmp)
+    os.replace(tmp, path)
+
+
+def load_model(path: str | os.PathLike) -> Frontnet:
+    """The model saved at ``path`` (a model.pt, or a run directory holding one), in eval
+    mode."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "model.pt"
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise ModelFileError(f"{path}: no such model file") from None
+    except Exception as exc:  # torch raises many types for a damaged file
+        raise ModelFileError(f"{path}: unreadable model file ({type(exc).__name__})") from None
+    if not isinstance(blob, dict) or blob.get("format") != MODEL_FORMAT:
+        raise ModelFileError(f"{path}: not a {MODEL_FORMAT} file")
+    name, state_size = blob["model"], int(blob["state_size"])
+    if name not in MODEL_NAMES:
+        raise ModelFileError(f"{path}: unknown model {name!r}")
+    model = build_model(name, state_size or 1)
+    try:
+        model.load_state_dict(blob["state_dict"])
+    except RuntimeError as exc:
+        raise ModelFileError(f"{path}: weights do not fit a {name} model "
+                             f"({str(exc).splitlines()[0]})") from None
+    return model.eval()
+
+
+def regression_metrics(prediction: np.ndarray, target: np.ndarray) -> dict:
+    """``{"mae": {x, y, z, phi}, "r2": {...}, "n": N}`` of N x 4 predictions against N x 4
+    labels (module docstring: phi errors wrapped)."""
+    prediction = np.asarray(prediction, dtype=np.float64)
+    target = np.asarray(target, dtype=np.float64)
+    error = prediction - target
+    error[:, 3] = wrap_angle(error[:, 3])
+    ss_res = (error ** 2).sum(axis=0)
+    ss_tot = ((target - target.mean(axis=0)) ** 2).sum(axis=0)
+    mae = np.abs(error).mean(axis=0)
+    return {
+        "mae": {o: float(v) for o, v in zip(OUTPUTS, mae)},
+        "r2": {o: (float(1.0 - r / t) if t > 0 else None)
+               for o, r, t in zip(OUTPUTS, ss_res, ss_tot)},
+        "n": int(len(target)),
+    }
+
+
+@torch.no_grad()
+def predict(model: Frontnet, dataset: Dataset, indices: np.ndarray,
+            batch_size: int = EVAL_BATCH) -> np.ndarray:
+    """N x 4 predictions for the samples ``indices``, central window and real state."""
+    model.eval()
+    out = []
+    for start in range(0, len(indices), batch_size):
+        idx = indices[start:start + batch_size]
+        batch = central_batch(dataset.frames(idx), dataset.labels[idx], dataset.state[idx],
+                              dataset.window_offset[idx], model.state_size)
+        images = batch.images.contiguous(memory_format=torch.channels_last)
+        out.append(model(images, batch.state).numpy())
+    return np.concatenate(out) if out else np.empty((0, len(OUTPUTS)), np.float32)
+
+
+def evaluate(model: Frontnet, dataset: Dataset, split: str = "test") -> dict:
+    """Metrics on ``split`` (:func:`regression_metrics`), plus ``"split"`` and
+    ``"per_subject"``: the same metrics for each subject id (as a string key)."""
+    indices = dataset.split(split)
+    prediction = predict(model, dataset, indices)
+    target = dataset.labels[indices]
+    subjects = dataset.subject[indices]
+    result = regression_metrics(prediction, target)
+    result["split"] = split
+    result["per_subject"] = {
+        str(s): regression_metrics(prediction[subjects == s], target[subjects == s])
+        for s in np.unique(subjects)}
+    return result

@@ -1,0 +1,288 @@
+"""Training of PULP-Frontnet and its fusion variants (paper / REFERENCE §1 recipe).
+
+Recipe: L1 loss with equal weight on x, y, z, phi (plain, as in the paper: the loss of phi
+is not wrapped); Adam, lr 1e-3; ReduceLROnPlateau on the validation L1 (factor sqrt(0.1),
+patience 5); early stopping after 15 epochs without improvement of the validation L1;
+batch 64; pixels in [0, 255]; online augmentation (:mod:`perception.augment`). "Improvement"
+is the scheduler's own test (relative 1e-4), so the two agree on what a plateau is.
+
+Schedule, sized for the issue's "one model trains to its early stop in <= 30 min on this
+2-core CPU": an *epoch* is a fixed EPOCH_SAMPLES = 8,192 training samples (128 batches),
+drawn without replacement from a seeded permutation of the training split that continues
+across epochs (a dataset of any size is swept evenly; a bigger dataset means more variety,
+not longer epochs), followed by a full pass over the validation split. Measured here
+(2 threads, channels-last, augmentation on) an epoch of stateless or mlp takes ~15 s
+of training plus ~1-2 s of validation for ~2,000 validation samples, so the cap of
+MAX_EPOCHS = 100 (the paper's "up to 100 epochs") ends within ~28 min, and early stopping
+usually ends it well before. ``max_minutes`` (default 30) is a hard wall budget on top: a run
+stops cleanly before an epoch that would overrun it, keeping the best model.
+
+Determinism: the model is initialised after ``torch.manual_seed(seed)``; every epoch reseeds
+torch's global generator (dropout) from (seed, epoch), its sample order is a function of
+(seed, epoch) and each batch's augmentation of (seed, epoch, batch); deterministic
+algorithms are on. The random state after any epoch is therefore a function of the seed and
+the epoch number, which the checkpoint holds (so it needs no saved generator states), and a
+resumed run continues bit-identically. Results are reproducible for a given thread count
+(``threads``): float reductions may split differently over another number of threads.
+
+Run directory ``RUN``:
+
+- ``checkpoint.pt``: after every epoch (atomically): model, optimiser, scheduler, epoch,
+  best validation L1 and its epoch, the metric history, the run identity;
+- ``metrics.jsonl``: one line per epoch (epoch, train_l1 and val_l1 per output and mean, lr,
+  seconds, images_per_s); rewritten from the checkpoint on resume;
+- ``model.pt``: the best model (:func:`perception.evaluate.save_model`);
+- ``manifest.json``: written when the run stops: command, seed, data version and dataset
+  manifest sha256, schedule, why it stopped, best validation and test metrics, sha256 of
+  model.pt, torch version.
+
+Rerunning the same command continues from the checkpoint (a larger ``epochs`` or a new time
+budget extends a stopped run; a run that early-stopped is complete). A checkpoint made with
+a different model, seed, schedule or dataset is refused.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from perception.augment import AugmentConfig, augment_batch, batch_generator, central_batch
+from perception.data import OUTPUTS, Dataset, open_dataset, sha256_file
+from perception.evaluate import evaluate, load_model, predict, save_model
+from perception.models import Frontnet, build_model
+
+BATCH_SIZE = 64
+EPOCH_SAMPLES = 8192
+MAX_EPOCHS = 100
+MAX_MINUTES = 30.0
+LR = 1e-3
+LR_FACTOR = math.sqrt(0.1)
+LR_PATIENCE = 5
+PATIENCE = 15
+IMPROVEMENT = 1e-4      # relative; ReduceLROnPlateau's default threshold
+_ORDER_STREAM = 1       # separates the sample-order stream from other uses of the seed
+_DROPOUT_STREAM = 2
+
+
+class RunError(Exception):
+    """A run directory cannot be (re)used as asked (one-line message)."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run. ``epochs`` and ``max_minutes`` may change between resumes; the
+    rest is the run's identity."""
+
+    model: str
+    data: Path
+    out: Path
+    seed: int = 0
+    state_size: int = 1
+    epochs: int = MAX_EPOCHS
+    max_minutes: float | None = MAX_MINUTES
+    threads: int = 2
+    batch_size: int = BATCH_SIZE
+    epoch_samples: int = EPOCH_SAMPLES
+    augment: AugmentConfig | None = field(default_factory=AugmentConfig)
+
+    def identity(self, dataset: Dataset) -> dict:
+        """What a checkpoint must share with the command resuming it (JSON values, so
+        it compares equal after a round trip through the checkpoint or a manifest)."""
+        return json.loads(json.dumps({"model": self.model, "state_size": self.state_size, "seed": self.seed,
+                "batch_size": self.batch_size, "epoch_samples": self.epoch_samples,
+                "augment": None if self.augment is None else dataclasses.asdict(self.augment),
+                "data_sha256": dataset.checksum}))
+
+
+def epoch_order(n_train: int, seed: int, epoch: int, epoch_samples: int) -> np.ndarray:
+    """Positions (into the training split) of the ``epoch_samples`` samples of ``epoch``
+    (0-based): consecutive slices of an endless stream of seeded permutations of
+    0..n_train-1, so every sample is seen once before any is seen twice."""
+    stream = epoch * epoch_samples + np.arange(epoch_samples)
+    cycle, position = np.divmod(stream, n_train)
+    out = np.empty(epoch_samples, dtype=np.int64)
+    for c in np.unique(cycle):
+        permutation = np.random.default_rng([seed, _ORDER_STREAM, int(c)]).permutation(n_train)
+        out[cycle == c] = permutation[position[cycle == c]]
+    return out
+
+
+def _seed_epoch(seed: int, epoch: int) -> None:
+    words = np.random.SeedSequence([seed, _DROPOUT_STREAM, epoch]).generate_state(2, np.uint32)
+    torch.manual_seed(int(words[0]) << 32 | int(words[1]))
+
+
+def _per_output(l1: np.ndarray) -> dict:
+    return {**{o: float(v) for o, v in zip(OUTPUTS, l1)}, "mean": float(np.mean(l1))}
+
+
+def _train_epoch(model: Frontnet, optimiser: torch.optim.Optimizer, dataset: Dataset,
+                 train_idx: np.ndarray, config: TrainConfig, epoch: int,
+                 progress: bool) -> np.ndarray:
+    """One epoch of optimisation; returns the mean training L1 per output (4,)."""
+    model.train()
+    _seed_epoch(config.seed, epoch)
+    order = train_idx[epoch_order(len(train_idx), config.seed, epoch, config.epoch_samples)]
+    total = np.zeros(len(OUTPUTS))
+    steps = range(0, len(order), config.batch_size)
+    bar = tqdm(steps, desc=f"epoch {epoch + 1}", unit="batch", leave=False,
+               disable=not progress, file=sys.stderr)
+    for b, start in enumerate(bar):
+        # Sorted within the batch: reads from the memory-mapped shards go in file order.
+        idx = np.sort(order[start:start + config.batch_size])
+        frames = dataset.frames(idx)
+        labels, state, offset = dataset.labels[idx], dataset.state[idx], dataset.window_offset[idx]
+        if config.augment is None:
+            batch = central_batch(frames, labels, state, offset, model.state_size)
+        else:
+            batch = augment_batch(frames, labels, state, offset, model.state_size,
+                                  dataset.focal_px, batch_generator(config.seed, epoch, b),
+                                  config.augment)
+        images = batch.images.contiguous(memory_format=torch.channels_last)
+        l1 = (model(images, batch.state) - batch.labels).abs().mean(dim=0)
+        optimiser.zero_grad(set_to_none=True)
+        l1.mean().backward()
+        optimiser.step()
+        l1 = l1.detach().numpy()
+        total += l1 * len(idx)
+        bar.set_postfix(l1=f"{l1.mean():.3f}")
+    return total / len(order)
+
+
+def _validate(model: Frontnet, dataset: Dataset, val_idx: np.ndarray) -> np.ndarray:
+    """Plain L1 per output (4,) on the validation split (same loss as training)."""
+    prediction = predict(model, dataset, val_idx)
+    return np.abs(prediction - dataset.labels[val_idx]).mean(axis=0)
+
+
+def _atomic_torch_save(obj: object, path: Path) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def train(config: TrainConfig, *, command: list[str] | None = None,
+          progress: bool = True) -> dict:
+    """Train (or resume) the run ``config.out``; returns its manifest (module docstring)."""
+    if min(config.epochs, config.batch_size, config.epoch_samples,
+           math.inf if config.max_minutes is None else config.max_minutes) <= 0:
+        raise RunError("epochs, batch size, epoch samples and max minutes must be positive")
+    torch.set_num_threads(config.threads)
+    torch.use_deterministic_algorithms(True)
+    dataset = open_dataset(config.data)
+    dataset.verify()
+    train_idx, val_idx = dataset.split("train"), dataset.split("val")
+    if not len(train_idx) or not len(val_idx):
+        raise RunError(f"{config.data}: the train and val splits must both be non-empty")
+    out = Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
+    checkpoint_path, model_path = out / "checkpoint.pt", out / "model.pt"
+
+    torch.manual_seed(config.seed)
+    model = build_model(config.model, config.state_size).to(memory_format=torch.channels_last)
+    optimiser = torch.optim.Adam(model.parameters(), lr=LR)
+    scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(
+        optimiser, mode="min", factor=LR_FACTOR, patience=LR_PATIENCE, threshold=IMPROVEMENT)
+    identity = config.identity(dataset)
+    run = {"epoch": 0, "best": math.inf, "best_epoch": 0, "history": [], "stopped": None}
+    if checkpoint_path.exists():
+        try:
+            saved = torch.load(checkpoint_path, map_location="cpu", weights_only=True)
+        except Exception as exc:  # torch raises many types for a damaged file
+            raise RunError(f"{checkpoint_path}: unreadable checkpoint "
+                           f"({type(exc).__name__}); remove it to start over") from None
+        if saved["identity"] != identity:
+            differ = sorted(k for k in identity if saved["identity"].get(k) != identity[k])
+            raise RunError(f"{out}: checkpoint was made with a different {', '.join(differ)}; "
+                           f"use another --out")
+        model.load_state_dict(saved["model"])
+        optimiser.load_state_dict(saved["optimizer"])
+        scheduler.load_state_dict(saved["scheduler"])
+        run = saved["run"]
+    with open(out / "metrics.jsonl", "w") as log:
+        log.writelines(json.dumps(r) + "\n" for r in run["history"])
+
+    started = time.monotonic()
+    budget = None if config.max_minutes is None else 60.0 * config.max_minutes
+    stopped = run["stopped"] if run["stopped"] == "early_stop" else None
+    while stopped is None:
+        if run["epoch"] >= config.epochs:
+            stopped = "epochs"
+            break
+        history = run["history"]
+        last = history[-1]["seconds"] if history else 0.0
+        if budget is not None and time.monotonic() - started + last > budget:
+            stopped = "time_budget"
+            break
+        epoch = run["epoch"]
+        t0 = time.monotonic()
+        train_l1 = _train_epoch(model, optimiser, dataset, train_idx, config, epoch, progress)
+        t1 = time.monotonic()
+        val_l1 = _validate(model, dataset, val_idx)
+        val = float(val_l1.mean())
+        scheduler.step(val)
+        record = {"epoch": epoch + 1, "train_l1": _per_output(train_l1),
+                  "val_l1": _per_output(val_l1), "lr": optimiser.param_groups[0]["lr"],
+                  "seconds": time.monotonic() - t0,
+                  "images_per_s": config.epoch_samples / (t1 - t0)}
+        history.append(record)
+        with open(out / "metrics.jsonl", "a") as log:
+            log.write(json.dumps(record) + "\n")
+        if val < run["best"] * (1.0 - IMPROVEMENT):
+            run["best"], run["best_epoch"] = val, epoch + 1
+            save_model(model, model_path, epoch=epoch + 1, val_l1=val)
+        run["epoch"] = epoch + 1
+        if run["epoch"] - run["best_epoch"] >= PATIENCE:
+            stopped = "early_stop"
+        run["stopped"] = stopped
+        _atomic_torch_save({"identity": identity, "model": model.state_dict(),
+                            "optimizer": optimiser.state_dict(),
+                            "scheduler": scheduler.state_dict(), "run": run}, checkpoint_path)
+        if progress:
+            print(f"epoch {record['epoch']}: train L1 {record['train_l1']['mean']:.4f}  "
+                  f"val L1 {val:.4f}  lr {record['lr']:.2e}  "
+                  f"{record['images_per_s']:.0f} img/s", file=sys.stderr)
+    return _write_manifest(config, dataset, run, stopped, command)
+
+
+def _write_manifest(config: TrainConfig, dataset: Dataset, run: dict, stopped: str,
+                    command: list[str] | None) -> dict:
+    out = Path(config.out)
+    best = run["history"][run["best_epoch"] - 1]
+    test = evaluate(load_model(out / "model.pt"), dataset, "test")
+    manifest = {
+        "command": command,
+        "model": config.model,
+        "state_size": 0 if config.model == "stateless" else config.state_size,
+        "seed": config.seed,
+        "data": {"path": str(config.data), "data_version": dataset.manifest["data_version"],
+                 "generator_seed": dataset.manifest["seed"],
+                 "manifest_sha256": dataset.checksum,
+                 "split_counts": dataset.manifest["split_counts"]},
+        "schedule": {"batch_size": config.batch_size, "epoch_samples": config.epoch_samples,
+                     "max_epochs": config.epochs, "max_minutes": config.max_minutes,
+                     "lr": LR, "lr_factor": LR_FACTOR, "lr_patience": LR_PATIENCE,
+                     "patience": PATIENCE, "threads": config.threads,
+                     "augment": config.identity(dataset)["augment"]},
+        "stopped": stopped,
+        "epochs": run["epoch"],
+        "best_epoch": run["best_epoch"],
+        "train_seconds": sum(r["seconds"] for r in run["history"]),
+        "metrics": {"val_l1": best["val_l1"], "train_l1": best["train_l1"], "test": test},
+        "model_sha256": sha256_file(out / "model.pt"),
+        "torch_version": torch.__version__,
+    }
+    tmp = out / "manifest.json.tmp"
+    tmp.write_text(json.dumps(manifest, indent=1) + "\n")
+    os.replace(tmp, out / "manifest.json")
+    return manifest
