@@ -3,19 +3,27 @@
 Recipe: L1 loss with equal weight on x, y, z, phi (plain, as in the paper: the loss of phi
 is not wrapped); Adam, lr 1e-3; ReduceLROnPlateau on the validation L1 (factor sqrt(0.1),
 patience 5); early stopping after 15 epochs without improvement of the validation L1;
-batch 64; pixels in [0, 255]; online augmentation (:mod:`perception.augment`). "Improvement"
-is the scheduler's own test (relative 1e-4), so the two agree on what a plateau is.
+batch 64; pixels in [0, 255]; online augmentation (:mod:`perception.augment`). Scheduler and
+early stopping share one test of "improvement": a validation L1 at least IMPROVEMENT = 0.2 %
+below the best so far. The scheduler's default, 0.01 %, is below the epoch-to-epoch noise of
+the validation L1 once the learning rate has decayed: in a 24k-sample trial run the noise
+kept "improving" by 0.01-0.1 % and stopped only at epoch 94 (27.7 min); replayed on the
+same log, 0.2 % stops it at epoch 74 with a best validation L1 within 0.2 % of the same.
 
 Schedule, sized for the issue's "one model trains to its early stop in <= 30 min on this
 2-core CPU": an *epoch* is a fixed EPOCH_SAMPLES = 8,192 training samples (128 batches),
 drawn without replacement from a seeded permutation of the training split that continues
 across epochs (a dataset of any size is swept evenly; a bigger dataset means more variety,
 not longer epochs), followed by a full pass over the validation split. Measured here
-(2 threads, channels-last, augmentation on) an epoch of stateless or mlp takes ~15 s
-of training plus ~1-2 s of validation for ~2,000 validation samples, so the cap of
-MAX_EPOCHS = 100 (the paper's "up to 100 epochs") ends within ~28 min, and early stopping
-usually ends it well before. ``max_minutes`` (default 30) is a hard wall budget on top: a run
-stops cleanly before an epoch that would overrun it, keeping the best model.
+(2 threads, channels-last, augmentation on, an otherwise idle machine) an epoch of
+stateless or mlp trains at ~525 images/s: ~15.6 s, plus ~1 s of validation for ~2,000
+samples, so the cap of MAX_EPOCHS = 100 (the paper's "up to 100 epochs") is ~28 min, and
+early stopping ends a run before it (the trial above, replayed: epoch 74, ~21 min; the
+replay keeps that run's learning-rate steps, which the shared 0.2 % test would bring
+earlier). ``max_minutes``
+(default 30) is a hard wall budget on top, for a busy machine: a run stops cleanly before an
+epoch that (judged by the last one) would overrun it, keeping the best model. The first
+epoch always runs.
 
 Determinism: the model is initialised after ``torch.manual_seed(seed)``; every epoch reseeds
 torch's global generator (dropout) from (seed, epoch), its sample order is a function of
@@ -69,7 +77,7 @@ LR = 1e-3
 LR_FACTOR = math.sqrt(0.1)
 LR_PATIENCE = 5
 PATIENCE = 15
-IMPROVEMENT = 1e-4      # relative; ReduceLROnPlateau's default threshold
+IMPROVEMENT = 2e-3      # relative; for the scheduler and early stopping (module docstring)
 _ORDER_STREAM = 1       # separates the sample-order stream from other uses of the seed
 _DROPOUT_STREAM = 2
 

@@ -73,8 +73,9 @@ def blobs(tmp_path_factory) -> Path:
 
 
 def tiny(blobs: Path, out: Path, **overrides) -> TrainConfig:
+    # One thread: tiny batches gain nothing from two, and they suffer on a busy machine.
     settings = dict(model="mlp", data=blobs, out=out, seed=3, epochs=1, max_minutes=None,
-                    batch_size=16, epoch_samples=32)
+                    batch_size=16, epoch_samples=32, threads=1)
     settings.update(overrides)
     return TrainConfig(**settings)
 
@@ -366,12 +367,12 @@ def test_cli_train_then_eval(blobs, tmp_path):
     base = [sys.executable, "-m", "perception.cli"]
     result = subprocess.run([*base, "train", "--model", "single", "--data", str(blobs),
                              "--seed", "1", "--out", str(run), "--epochs", "1", "--epoch-samples", "64",
-                             "--quiet"],
+                             "--threads", "1", "--quiet"],
                             capture_output=True, text=True, timeout=120, cwd=ROOT, check=False)
     assert result.returncode == 0, result.stderr
     assert "stopped (epochs) after 1 epochs" in result.stdout
     result = subprocess.run([*base, "eval", "--model", str(run / "model.pt"), "--data",
-                             str(blobs), "--json"],
+                             str(blobs), "--json", "--threads", "1"],
                             capture_output=True, text=True, timeout=120, cwd=ROOT, check=False)
     assert result.returncode == 0, result.stderr
     report = json.loads(result.stdout)
