@@ -14,6 +14,7 @@ import math
 
 from link.dialect import statefly as mavlink
 from link.endpoint import Endpoint
+from sitl.rotation import quat_to_matrix
 from sitl.truth import DroneTruth, Vec3
 
 #: The GAP8's inference time (REFERENCE §1: 48 frames/s).
@@ -24,14 +25,9 @@ def base_pose(truth: DroneTruth, camera_offset: Vec3, head: Vec3, head_yaw: floa
               ) -> tuple[float, float, float, float]:
     """The head (x, y, z, phi) in ``base``: origin at the camera, the drone's yaw, level;
     phi = 0 when the subject faces the drone."""
-    w, qx, qy, qz = truth.quaternion
-    ox, oy, oz = camera_offset
-    cam = (truth.position[0] + (1 - 2 * (qy * qy + qz * qz)) * ox + 2 * (qx * qy - w * qz) * oy
-           + 2 * (qx * qz + w * qy) * oz,
-           truth.position[1] + 2 * (qx * qy + w * qz) * ox + (1 - 2 * (qx * qx + qz * qz)) * oy
-           + 2 * (qy * qz - w * qx) * oz,
-           truth.position[2] + 2 * (qx * qz - w * qy) * ox + 2 * (qy * qz + w * qx) * oy
-           + (1 - 2 * (qx * qx + qy * qy)) * oz)
+    r = quat_to_matrix(truth.quaternion)
+    cam = tuple(p + row[0] * camera_offset[0] + row[1] * camera_offset[1] + row[2] * camera_offset[2]
+                for p, row in zip(truth.position, r))
     yaw = truth.euler[2]
     c, s = math.cos(yaw), math.sin(yaw)
     dx, dy, dz = head[0] - cam[0], head[1] - cam[1], head[2] - cam[2]

@@ -42,6 +42,7 @@ from link.ids import GAP8_COMPONENT, SYSTEM_ID
 from link.wire import SimWire
 from sitl import schemas
 from sitl.airframe import Airframe, AirframeParams
+from sitl.camera import DEFAULT_CAMERA
 from sitl.clock import LockstepClock, period_ns
 from sitl.flightlog import FlightLogWriter
 from sitl.linklog import TappedEnd, write_raw, write_stats
@@ -58,7 +59,7 @@ from sitl.truth import DroneTruth, Vec3
 #: Generator streams spawned from the run seed, in this order (append only).
 RNG_STREAMS = ("imu", "flow", "range", "wire", "perception")
 #: The AI-deck camera sits on the front of the drone, looking forward (REFERENCE §3).
-CAMERA_OFFSET_M: Vec3 = (0.03, 0.0, 0.01)
+CAMERA_OFFSET_M: Vec3 = DEFAULT_CAMERA.mount_position_m
 #: Tilt beyond this (from upright) is a crash: the firmware's supervisor cuts at 60°.
 CRASH_TILT_RAD = math.radians(60.0)
 #: The paper's follow distance: 1.3 m in front of the subject (REFERENCE §5).
