@@ -6,6 +6,8 @@
                      [--state-size N] [--no-augment] [--quiet]
     perception eval --model RUN/model.pt --data DIR [--split test] [--json] [--threads T]
     perception dataset --n N --seed S --out DIR [--workers W] [--quiet]
+    perception node --lockstep | --port URL --frames SOCKET [--model M] [--int8]
+                    [--latency-ms MS] [--jitter-ms MS] [--seed S]
 
 Exit status: 0 success, 2 bad input, a missing or corrupt dataset, model file or run
 directory (a one-line error on stderr).
@@ -58,11 +60,13 @@ def _si(value: float, resolution: int) -> str:
     return f"{value:.0f}"
 
 
-def _format_table(rows, state_size: int) -> str:
-    from perception.macs import BASELINE_TOLERANCE, PAPER_STATE_SIZE
+def _format_table(rows, state_size: int, r2_z: dict[str, float] | None = None) -> str:
+    from perception.macs import BASELINE_TOLERANCE, PAPER_R2_Z, PAPER_STATE_SIZE
 
     header = ("architecture", "memory [B]", "compute [MAC]", "Δ memory", "Δ MAC",
               "paper mem", "paper MAC", "measured/paper", "match")
+    if r2_z is not None:
+        header += ("R² z", "paper R² z")
     table = [header]
     for row in rows:
         sign = "" if row.is_baseline else "+"
@@ -74,7 +78,9 @@ def _format_table(rows, state_size: int) -> str:
                       "—" if row.is_baseline else f"{row.delta_params:+,}",
                       "—" if row.is_baseline else f"{row.delta_macs:+,}",
                       *paper, ratios,
-                      match if state_size == PAPER_STATE_SIZE else "n/a"))
+                      match if state_size == PAPER_STATE_SIZE else "n/a")
+                     + (() if r2_z is None else (_fmt(r2_z.get(row.name)),
+                                                 f"{PAPER_R2_Z[row.name]:.2f}")))
     widths = [max(len(r[i]) for r in table) for i in range(len(header))]
     lines = [(f"Table 1 rebuilt from the modules, state size {state_size}, beside the paper's "
               f"Table 1 (REFERENCE §1; pitch only)")]
@@ -95,10 +101,39 @@ def cmd_table(args: argparse.Namespace) -> int:
     from perception.macs import table1
 
     rows = table1(args.state_size)
+    r2_z = _r2_z_by_model(args.runs) if args.runs else None
     if args.json:
-        print(json.dumps([row.to_json() for row in rows]))
+        out = [row.to_json() for row in rows]
+        if r2_z is not None:
+            from perception.macs import PAPER_R2_Z
+
+            for entry, row in zip(out, rows):
+                entry["r2_z"] = r2_z.get(row.name)
+                entry["paper_r2_z"] = PAPER_R2_Z[row.name]
+        print(json.dumps(out))
     else:
-        print(_format_table(rows, args.state_size))
+        print(_format_table(rows, args.state_size, r2_z))
+    return 0
+
+
+def _r2_z_by_model(runs: list[str]) -> dict[str, float]:
+    """Median test R² on z of the given runs, per architecture."""
+    import statistics
+
+    from perception.compare import read_run
+
+    by_model: dict[str, list[float]] = {}
+    for path in runs:
+        run = read_run(path)
+        by_model.setdefault(run.model, []).append(run.r2["z"])
+    return {m: statistics.median(v) for m, v in by_model.items()}
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    from perception.compare import compare, format_table, read_run
+
+    result = compare([read_run(p) for p in args.a], [read_run(p) for p in args.b])
+    print(json.dumps(result) if args.json else format_table(result))
     return 0
 
 
@@ -188,6 +223,18 @@ def cmd_dataset(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_node(args: argparse.Namespace) -> int:
+    if not args.lockstep and not (args.port and args.frames):
+        sys.stderr.write("perception node: error: give --lockstep, or --port and --frames\n")
+        return 2
+    if args.jitter_ms < 0:
+        sys.stderr.write("perception node: error: --jitter-ms must be >= 0\n")
+        return 2
+    from perception.node import main as node_main
+
+    return node_main(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="perception",
                      description="StateFly perception: PULP-Frontnet and its vision-state "
@@ -205,7 +252,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--state-size", type=_state_size, default=1, metavar="N",
                    help="length of the state input: 1 = pitch (the paper's table, default), "
                         "2 = pitch and roll")
+    p.add_argument("--runs", nargs="+", metavar="RUN",
+                   help="trained run directories: adds their test R² on z (median per "
+                        "architecture) beside the paper's")
     p.set_defaults(func=cmd_table)
+
+    p = sub.add_parser("compare", help="paired comparison of two model families over seeds",
+                       description="The paper's comparison: median test R² per output for "
+                                   "runs A and B paired by training seed, the median paired "
+                                   "difference B - A and the paired Wilcoxon test (scipy).")
+    p.add_argument("--a", nargs="+", required=True, metavar="RUN", help="runs of family A")
+    p.add_argument("--b", nargs="+", required=True, metavar="RUN", help="runs of family B")
+    p.add_argument("--json", action="store_true", help="print the comparison as JSON")
+    p.set_defaults(func=cmd_compare)
 
     p = sub.add_parser("train", help="train a model on a dataset (resumable)",
                        description="Train PULP-Frontnet or a fusion variant: L1 loss, Adam "
@@ -262,6 +321,28 @@ def build_parser() -> argparse.ArgumentParser:
                    help="worker processes (default 1)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_dataset)
+
+    p = sub.add_parser("node", help="the perception node (the GAP8 app) as its own process",
+                       description="Run the GAP8 app: camera frames in, the STM32's STATE "
+                                   "frames in, subject poses out over the link. --lockstep "
+                                   "is how `sitl run` starts it (stdin/stdout carry the camera "
+                                   "channel); --port and --frames run it in real time for "
+                                   "hardware-in-the-loop. See perception.node.")
+    p.add_argument("--lockstep", action="store_true",
+                   help="serve the SITL over stdin/stdout (simulated time)")
+    p.add_argument("--port", metavar="URL", help="serial port or pyserial URL of the link")
+    p.add_argument("--baud", type=_positive(int), default=115_200, help="(default 115200)")
+    p.add_argument("--frames", metavar="SOCKET",
+                   help="Unix socket to listen on for camera frames (real time)")
+    p.add_argument("--model", default="stateful", metavar="NAME|PATH",
+                   help="stateful (= mlp, default), stateless, a run directory or model.pt")
+    p.add_argument("--int8", action="store_true", help="run the 8-bit quantised model")
+    p.add_argument("--latency-ms", type=_positive(float), default=20.8, metavar="MS",
+                   help="modelled inference time per frame (default 20.8, the GAP8's)")
+    p.add_argument("--jitter-ms", type=float, default=0.0, metavar="MS",
+                   help="standard deviation of the extra latency (default 0)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the jitter")
+    p.set_defaults(func=cmd_node)
     return parser
 
 
@@ -270,11 +351,12 @@ def _user_errors() -> tuple[type[Exception], ...]:
     Imported lazily so that ``table`` never loads the training stack."""
     if "perception.data" not in sys.modules:
         return ()
+    from perception.compare import CompareError
     from perception.data import DataError
     from perception.evaluate import ModelFileError
     from perception.train import RunError
 
-    return DataError, ModelFileError, RunError
+    return CompareError, DataError, ModelFileError, RunError
 
 
 def main(argv: list[str] | None = None) -> int:

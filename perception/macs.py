@@ -120,6 +120,9 @@ PAPER_DELTAS = {
     "mlp": (PaperFigure(120, 1), PaperFigure(104, 1)),
 }
 PAPER_STATE_SIZE = 1
+#: The paper's Table 1 R² on z (offline D2H test set), beside which ``perception table
+#: --runs`` puts ours.
+PAPER_R2_Z = {"stateless": -0.58, "single": 0.20, "fc": 0.20, "double": 0.11, "mlp": 0.24}
 BASELINE_TOLERANCE = 0.02
 """The acceptance bound on the baseline: within 2 % of the paper's 300.0 k B and 14.00 M MAC."""
 

@@ -1,6 +1,8 @@
 """``sitl``: fly the simulated Crazyflie.
 
-    sitl run [--scenario NAME|FILE] [--subject stand|kneel] [--seed S] [--duration SEC]
+    sitl run [--scenario NAME|FILE] [--subject stand|kneel] [--subject-id 1..3] [--seed S]
+             [--model stateful|stateless|oracle|PATH] [--int8] [--duration SEC]
+             [--link-ber P] [--link-drop P] [--link-cut START,END] [--kill-node-at SEC]
              [--out FILE.mcap] [--realtime] [--json]
     sitl scenarios [--json]
     sitl bench [--duration SEC] [--repeats N] [--json]
@@ -22,6 +24,8 @@ from sitl.config import ConfigError
 from sitl.scenario import builtin_scenarios, load_scenario
 
 DEFAULT_SCENARIO = "kneel"
+#: Models by name; anything else is a path.
+MODELS = ("stateful", "stateless", "oracle")
 FLIGHTS_DIR = Path("flights")
 
 
@@ -44,23 +48,94 @@ def _scenario(args: argparse.Namespace):
     return scenario
 
 
-def _default_log_path(scenario) -> Path:
+def _link_faults(args: argparse.Namespace, scenario):
+    """The scenario's link with the command line's faults on top."""
+    link = scenario.link
+    try:
+        if args.link_ber is not None:
+            link = replace(link, bit_error_rate=args.link_ber)
+        if args.link_drop is not None:
+            link = replace(link, byte_drop_prob=args.link_drop)
+        if args.link_cut is not None:
+            link = replace(link, cuts_s=link.cuts_s + (args.link_cut,))
+    except ValueError as exc:
+        raise ConfigError(f"link faults: {exc}") from None
+    return replace(scenario, link=link)
+
+
+def _cut_window(text: str) -> tuple[float, float]:
+    try:
+        start, end = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected START,END in seconds, got {text!r}") from None
+    return start, end
+
+
+def _model_label(model: str) -> str:
+    return Path(model).stem if model not in MODELS else model
+
+
+def _default_log_path(scenario, model: str) -> Path:
     stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
-    return FLIGHTS_DIR / f"{stamp}_{scenario.name}_s{scenario.seed}.mcap"
+    return FLIGHTS_DIR / f"{stamp}_{scenario.name}_{_model_label(model)}_s{scenario.seed}.mcap"
+
+
+def _perception(args: argparse.Namespace, scenario):
+    """The node's configuration (None: the truth-fed oracle GAP8 or no GAP8 at all)."""
+    from perception.channel import NodeConfig
+
+    if args.model == "oracle" or scenario.mission.kind != "follow":
+        if args.int8:
+            raise ConfigError("--int8 needs a CNN model (not the oracle, or a follow mission)")
+        return None
+    if args.model not in MODELS and not Path(args.model).exists():
+        raise ConfigError(f"--model: {args.model}: no such model file or run directory")
+    return NodeConfig(model=args.model, int8=args.int8, seed=scenario.seed)
+
+
+def _print_summary(summary) -> None:
+    x, y, z = summary.final_position_m
+    print(f"{summary.scenario} ({summary.model}, seed {summary.seed}): "
+          f"{summary.duration_s:.1f} s simulated in {summary.wall_s:.2f} s, "
+          f"{summary.realtime_factor:.1f}x real time")
+    if summary.mae is not None:
+        m = summary.mae
+        print(f"  prediction MAE: x {m['x']:.3f} m, y {m['y']:.3f} m, z {m['z']:.3f} m, "
+              f"phi {m['phi']:.3f} rad")
+    if summary.final_horizontal_error_m is not None:
+        print(f"  final distance to the target: {summary.final_horizontal_error_m:.3f} m "
+              f"horizontal, {summary.final_vertical_error_m:+.3f} m vertical")
+    print(f"  frames: {summary.frames} processed by the GAP8 side, {summary.frames_dropped} "
+          f"dropped; link errors: {summary.link_errors}")
+    if summary.perception_failure:
+        print(f"  perception node stopped: {summary.perception_failure}")
+    print(f"  final position ({x:.3f}, {y:.3f}, {z:.3f}) m{'  CRASHED' if summary.crashed else ''}")
+    print(f"  log: {summary.log} ({summary.messages} messages)")
 
 
 def cmd_run(args: argparse.Namespace) -> int:
     from sitl.world import World
 
-    scenario = _scenario(args)
-    out = Path(args.out) if args.out else _default_log_path(scenario)
+    from sitl.gap8 import NodeFailed
+
+    scenario = _link_faults(args, _scenario(args))
+    perception = _perception(args, scenario)
+    model = perception.model if perception is not None else args.model
+    out = Path(args.out) if args.out else _default_log_path(scenario, model)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        world = World(scenario, out)
+        world = World(scenario, out, perception=perception)
     except OSError as exc:
         raise ConfigError(f"cannot write the log {out}: {exc.strerror}") from None
+    if args.kill_node_at is not None:
+        try:
+            world.kill_node_at(args.kill_node_at)
+        except ValueError as exc:
+            raise ConfigError(f"--kill-node-at: {exc}") from None
     try:
         summary = world.run(realtime=args.realtime, progress=not args.json)
+    except NodeFailed as exc:
+        raise ConfigError(f"perception node: {exc}") from None
     except KeyboardInterrupt:
         print(f"sitl: interrupted at t = {world.clock.now_ns / 1e9:.2f} s; log kept: {out}",
               file=sys.stderr)
@@ -68,12 +143,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(asdict(summary)))
     else:
-        x, y, z = summary.final_position_m
-        print(f"{summary.scenario} (seed {summary.seed}): {summary.duration_s:.1f} s simulated "
-              f"in {summary.wall_s:.2f} s, {summary.realtime_factor:.1f}x real time")
-        print(f"  final position ({x:.3f}, {y:.3f}, {z:.3f}) m"
-              f"{'  CRASHED' if summary.crashed else ''}")
-        print(f"  log: {summary.log} ({summary.messages} messages)")
+        _print_summary(summary)
     return 1 if summary.crashed else 0
 
 
@@ -109,9 +179,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the subject's behaviour (alone: the scenario of that name)")
     p.add_argument("--subject-id", type=int, help="built-in subject 1, 2 or 3")
     p.add_argument("--seed", type=int)
+    p.add_argument("--model", default="stateful", metavar="NAME|PATH",
+                   help="the CNN on the GAP8 side: stateful (the shipped MLP fusion, default), "
+                        "stateless, a run directory or model.pt, or oracle (true poses)")
+    p.add_argument("--int8", action="store_true", help="run the model quantised to 8 bits")
     p.add_argument("--duration", type=float, metavar="SEC", help="simulated seconds")
+    p.add_argument("--link-ber", type=float, metavar="P", help="bit error rate of the link")
+    p.add_argument("--link-drop", type=float, metavar="P", help="byte drop probability")
+    p.add_argument("--link-cut", type=_cut_window, metavar="START,END",
+                   help="cut the link from START to END (simulated s)")
+    p.add_argument("--kill-node-at", type=float, metavar="SEC",
+                   help="kill the perception node process at this simulated time")
     p.add_argument("--out", metavar="FILE.mcap",
-                   help=f"log file (default: {FLIGHTS_DIR}/TIME_SCENARIO_sSEED.mcap)")
+                   help=f"log file (default: {FLIGHTS_DIR}/TIME_SCENARIO_MODEL_sSEED.mcap)")
     p.add_argument("--realtime", action="store_true", help="pace to the wall clock")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=cmd_run)

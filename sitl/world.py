@@ -42,14 +42,17 @@ from link.ids import GAP8_COMPONENT, SYSTEM_ID
 from link.wire import SimWire
 from sitl import schemas
 from sitl.airframe import Airframe, AirframeParams
-from sitl.camera import DEFAULT_CAMERA
+from perception.channel import NodeConfig
+from sitl.camera import DEFAULT_CAMERA, CameraModel, camera_pose, window
 from sitl.clock import LockstepClock, period_ns
 from sitl.flightlog import FlightLogWriter
+from sitl.gap8 import Gap8Bridge, NodeFailed, NodeProcess
 from sitl.linklog import TappedEnd, write_raw, write_stats
-from sitl.oracle import OracleGap8
+from sitl.oracle import OracleGap8, base_pose
+from sitl.render import render
 from sitl.rotation import tilt, yaw_quat
 from sitl.scenario import Scenario
-from sitl.scene import scene_at, scene_update
+from sitl.scene import Scene, scene_at, scene_update
 from sitl.sensors import Flow, Imu, Range
 from sitl.stm32 import SIM_EPOCH_UNIX_NS, Stm32
 from sitl.subject import builtin_subject, head_pose
@@ -67,6 +70,8 @@ FOLLOW_DISTANCE_M = 1.3
 IDENTITY_Q = (1.0, 0.0, 0.0, 0.0)
 #: Camera frames: the GAP8 runs at 48 frames/s, limited by its 20.8 ms inference.
 CAMERA_RATE_HZ = 48.0
+#: Period of a task that runs once.
+NEVER_AGAIN_NS = 10**18
 #: /link/raw and /link/stats.
 LINK_LOG_HZ = 10.0
 #: /scene is sent when the person moves, and at least this often (ns).
@@ -75,8 +80,16 @@ SCENE_REFRESH_NS = 1_000_000_000
 
 @dataclass
 class FlightSummary:
+    """One flight's outcome. ``mae``: mean absolute error of the predictions the STM32
+    received against the truth at their capture time (x, y, z in m; phi in rad, wrapped),
+    None without predictions; ``final_*_error_m``: the drone's distance from the follow
+    target (1.3 m in front of the subject's head, at eye level; truth) at the end, None
+    without a follow mission; ``link_errors``: frames lost or rejected on the wire, both
+    directions (CRC errors, sequence gaps, signature rejects, unknown ids)."""
+
     scenario: str
     seed: int
+    model: str
     duration_s: float
     wall_s: float
     realtime_factor: float
@@ -84,11 +97,23 @@ class FlightSummary:
     log: str | None
     final_position_m: Vec3
     crashed: bool
+    mae: dict[str, float] | None = None
+    final_horizontal_error_m: float | None = None
+    final_vertical_error_m: float | None = None
+    frames: int = 0
+    frames_dropped: int = 0
+    link_errors: int = 0
+    perception_failure: str | None = None
 
 
 class World:
+    """One flight. ``perception``: the CNN node's configuration for a follow mission flown
+    by the flight stack (None: the truth-fed oracle GAP8); ``node``: a running node process
+    to use (kept open afterwards), else the world starts one and closes it at the end."""
+
     def __init__(self, scenario: Scenario, log_path: str | Path | None = None,
-                 metadata: dict | None = None, pilot: str | None = "scenario") -> None:
+                 metadata: dict | None = None, pilot: str | None = "scenario",
+                 perception: NodeConfig | None = None, node: NodeProcess | None = None) -> None:
         self.scenario = scenario
         rngs = dict(zip(RNG_STREAMS, (np.random.default_rng(s) for s in
                                       np.random.SeedSequence(scenario.seed).spawn(len(RNG_STREAMS)))))
@@ -111,8 +136,23 @@ class World:
         self.gap8 = Endpoint(self.gap8_rx, system_id=SYSTEM_ID, component_id=GAP8_COMPONENT,
                              clock=lambda: self.wire.now_ns,
                              unix_time_ns=lambda: SIM_EPOCH_UNIX_NS + self.wire.now_ns)
-        self.oracle = OracleGap8(self.gap8) if (
-            self.stm32 is not None and scenario.mission.kind == "follow") else None
+        follow = self.stm32 is not None and scenario.mission.kind == "follow"
+        self.bridge: Gap8Bridge | None = None
+        self._own_node = False
+        self._node_failure_logged = False
+        if follow and perception is not None:
+            self._own_node = node is None
+            self._node = NodeProcess() if node is None else node
+            # The node loads its model while the world builds; the answer is read at run().
+            self._node.reset(perception)
+        self._perception = perception if follow else None
+        self.oracle = OracleGap8(self.gap8) if follow and perception is None else None
+        self.camera = CameraModel(DEFAULT_CAMERA)
+        self._camera_rng = rngs["perception"]
+        self._frame_seq = 0
+        self._truth_at_capture: dict[int, tuple[float, float, float, float]] = {}
+        self._abs_error_sum = np.zeros(4)
+        self._predictions_matched = 0
         self.pwm: tuple[int, int, int, int] = (0, 0, 0, 0)
         if pilot is None:
             hover = self.airframe.hover_pwm()
@@ -132,7 +172,7 @@ class World:
         self.log: FlightLogWriter | None = None
         if log_path is not None:
             meta = {"scenario": scenario.to_dict(), "subject": scenario.subject.id,
-                    "model": "oracle" if self.oracle is not None else "none",
+                    "model": self.model_name,
                     "seed": scenario.seed, **(metadata or {})}
             self.log = FlightLogWriter(log_path, meta)
         self._add_tasks()
@@ -149,6 +189,8 @@ class World:
             add("crash check", period_ns(100), self._crash_check)
             if self.oracle is not None:
                 add("camera", period_ns(CAMERA_RATE_HZ), self._camera)
+            elif self._perception is not None:
+                add("camera", period_ns(CAMERA_RATE_HZ), self._camera_frame)
         if self.pilot is not None:
             add("control", period_ns(500), self._control)
             add("mission", period_ns(100), self._mission)
@@ -160,6 +202,13 @@ class World:
                 first_ns=self.clock.step_ns)
             if self.stm32 is not None:
                 add("link log", period_ns(LINK_LOG_HZ), self._log_link)
+
+    @property
+    def model_name(self) -> str:
+        """What plays the GAP8: the node's model (as asked for), "oracle", or "none"."""
+        if self._perception is not None:
+            return self._perception.model
+        return "oracle" if self.oracle is not None else "none"
 
     def truth(self) -> DroneTruth:
         """The drone's truth at the current tick (computed once per tick)."""
@@ -192,17 +241,64 @@ class World:
 
     def _stm32(self, t_ns: int) -> None:
         self.wire.advance_to(t_ns)
+        bridge = self.bridge
+        if bridge is not None:
+            for data in bridge.due_writes(t_ns):
+                self.gap8_rx.write(data)
+            if bridge.failure is not None and not self._node_failure_logged:
+                self._node_failure_logged = True   # the GAP8 is silent from now on
+                self._event(t_ns, schemas.LogLevel.ERROR,
+                            f"perception node stopped: {bridge.failure}")
         self.pwm = self.stm32.tick(t_ns)
 
     def _gap8_link(self, t_ns: int) -> None:
-        """The GAP8 side reads what arrived (STATE frames) and says it is alive."""
-        self.gap8.poll()
-        if t_ns % 1_000_000_000 == 0:
+        """The GAP8 side reads what arrived (STATE frames) and says it is alive: the node
+        itself, or the oracle."""
+        data = self.gap8_rx.read()
+        self.gap8.receive(data)
+        if self.bridge is not None:
+            self.bridge.link(t_ns, data)
+        elif t_ns % 1_000_000_000 == 0:
             self.gap8.send_heartbeat()
+
+    def _camera_frame(self, t_ns: int) -> None:
+        """A camera frame to the node, after the link bytes that arrived before it."""
+        self._gap8_link(t_ns)
+        truth = self.truth()
+        scene = scene_at(self.scenario.room, self.subject, self.behaviour, self.t_rel_s(t_ns))
+        frame = self.camera.capture(render(scene, camera_pose(truth.position, truth.quaternion)),
+                                    self._camera_rng)
+        self.bridge.frame(t_ns, self._frame_seq, frame)
+        self._frame_seq += 1
+        self._log_capture(t_ns, scene, frame)
+
+    def _log_capture(self, t_ns: int, scene: Scene, frame: np.ndarray | None) -> None:
+        """The truth at a frame's capture (for the summary's MAE and /perception/truth) and
+        the window the CNN saw."""
+        pose = base_pose(self.truth(), CAMERA_OFFSET_M, scene.head_position, scene.head_yaw)
+        self._truth_at_capture[t_ns] = pose
+        if self.log is not None:
+            x, y, z, phi = pose
+            self.log.write("/perception/truth", t_ns, {"x": x, "y": y, "z": z, "phi": phi,
+                                                       "capture_time_ns": t_ns})
+            if frame is not None:
+                self.log.write("/camera/image", t_ns,
+                               schemas.raw_image_mono8(t_ns, "camera", window(frame)))
+
+    def _prediction_received(self, capture_ns: int, x: float, y: float, z: float,
+                             phi: float) -> None:
+        truth = self._truth_at_capture.pop(capture_ns, None)
+        if truth is None or not all(map(math.isfinite, (x, y, z, phi))):
+            return
+        error = np.abs(np.subtract((x, y, z, phi), truth))
+        error[3] = abs(math.remainder(error[3], math.tau))
+        self._abs_error_sum += error
+        self._predictions_matched += 1
 
     def _camera(self, t_ns: int) -> None:
         head, yaw = head_pose(self.subject, self.behaviour.at(self.t_rel_s(t_ns)))
         x, y, z, phi = self.oracle.frame(t_ns, self.truth(), CAMERA_OFFSET_M, head, yaw)
+        self._truth_at_capture[t_ns] = (x, y, z, phi)
         if self.log is not None:
             self.log.write("/perception/truth", t_ns, {"x": x, "y": y, "z": z, "phi": phi,
                                                        "capture_time_ns": t_ns})
@@ -326,6 +422,19 @@ class World:
         self.log.write("/tf", t_ns, schemas.frame_transform(t_ns, "world", "subject",
                                                             (x, y, 0.0), yaw_quat(scene.head_yaw)))
 
+    def kill_node_at(self, t_s: float) -> None:
+        """Fault injection: SIGKILL the perception node at simulated ``t_s`` (the flight
+        side must see a link loss and its failsafe act)."""
+        if self._perception is None:
+            raise ValueError("no perception node in this flight")
+        t_ns = self.clock.step_ns * max(1, round(t_s * 1e9 / self.clock.step_ns))
+
+        def kill(now_ns: int) -> None:
+            if now_ns == t_ns:
+                self._node.kill()
+                self._event(now_ns, schemas.LogLevel.WARNING, "fault: perception node killed")
+        self.clock.add_task("kill node", NEVER_AGAIN_NS, kill, first_ns=t_ns)
+
     # -- events -----------------------------------------------------------------------------
 
     def _phase(self, t_ns: int, phase: str, message: str) -> None:
@@ -348,6 +457,8 @@ class World:
             self.clock.add_task("progress", period_ns(1), lambda t: bar.update(1))
         start = time.perf_counter()
         try:
+            if self._perception is not None:
+                self.bridge = Gap8Bridge(self._node, self._node.ready())
             if self.log is not None:
                 t0 = self.clock.now_ns
                 self.log.write("/tf", t0, schemas.frame_transform(t0, "drone", "camera",
@@ -355,13 +466,44 @@ class World:
             self.clock.run_until(self.clock.now_ns + round(duration_s * 1e9), realtime=realtime)
         finally:
             bar.close()
+            self._stop_node()
             if self.log is not None:
                 self.log.close()
         wall = time.perf_counter() - start
         truth = self.truth()
-        return FlightSummary(
-            scenario=self.scenario.name, seed=self.scenario.seed, duration_s=duration_s,
+        bridge = self.bridge
+        summary = FlightSummary(
+            scenario=self.scenario.name, seed=self.scenario.seed, model=self.model_name,
+            duration_s=duration_s,
             wall_s=wall, realtime_factor=duration_s / wall if wall > 0 else math.inf,
             messages=self.log.messages_written if self.log is not None else 0,
             log=str(self.log.path) if self.log is not None else None,
-            final_position_m=truth.position, crashed=self.crashed)
+            final_position_m=truth.position, crashed=self.crashed,
+            frames=bridge.frames if bridge else self._frame_seq,
+            frames_dropped=bridge.frames_dropped if bridge else 0,
+            link_errors=self._link_errors(),
+            perception_failure=bridge.failure if bridge else None)
+        if self._predictions_matched:
+            summary.mae = dict(zip(("x", "y", "z", "phi"),
+                                   (self._abs_error_sum / self._predictions_matched).tolist()))
+        if self.scenario.mission.kind == "follow" and self.stm32 is not None:
+            target, _ = self._follow_target(self.clock.now_ns)
+            summary.final_horizontal_error_m = math.dist(truth.position[:2], target[:2])
+            summary.final_vertical_error_m = truth.position[2] - target[2]
+        return summary
+
+    def _stop_node(self) -> None:
+        """Leave the node idle for another flight, or end it if this world started it."""
+        if self.bridge is not None:
+            self.bridge.finish()
+        if self._own_node:
+            self._node.close()
+
+    def _link_errors(self) -> int:
+        if self.stm32 is None:
+            return 0
+        total = 0
+        for stats in (self.stm32.endpoint.stats, self.gap8.stats):
+            d = stats.as_dict()
+            total += d["crc_errors"] + d["seq_gaps"] + d["signature_rejects"] + d["unknown_ids"]
+        return total
