@@ -8,6 +8,9 @@
     perception dataset --n N --seed S --out DIR [--workers W] [--quiet]
     perception node --lockstep | --port URL --frames SOCKET [--model M] [--int8]
                     [--latency-ms MS] [--jitter-ms MS] [--seed S]
+    perception quantize --model NAME|RUN --data DIR --out DIR --seed S [--calibration N]
+                        [--threads T] [--json] [--quiet]
+    perception bench [--json] [--repeats N] [--quiet]
 
 Exit status: 0 success, 2 bad input, a missing or corrupt dataset, model file or run
 directory (a one-line error on stderr).
@@ -32,6 +35,9 @@ MODEL_CHOICES = ("stateless", "single", "fc", "double", "mlp")
 without importing torch; tests/test_training.py checks that the two agree (as it does for
 the ``train`` defaults below and ``perception.train``'s)."""
 TRAIN_EPOCHS, TRAIN_EPOCH_SAMPLES, TRAIN_MAX_MINUTES = 100, 8192, 30.0
+QUANTIZE_CALIBRATION, BENCH_REPEATS = 1024, 20
+"""``perception.quantize.CALIBRATION_SAMPLES`` and ``perception.bench.REPEATS``, written out
+for the same reason (tests/test_quantize.py and tests/test_perception_bench.py check them)."""
 
 
 class _Parser(argparse.ArgumentParser):
@@ -158,7 +164,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     config = TrainConfig(model=args.model, data=Path(args.data), out=Path(args.out),
                          seed=args.seed, state_size=args.state_size, epochs=args.epochs,
                          epoch_samples=args.epoch_samples, max_minutes=args.max_minutes,
-                         threads=args.threads,
+                         threads=args.threads, init=None if args.init is None else Path(args.init),
+                         lr=args.lr,
                          augment=None if args.no_augment else AugmentConfig())
     manifest = train(config, command=["perception", *args.argv], progress=not args.quiet)
     val = manifest["metrics"]["val_l1"]["mean"]
@@ -235,6 +242,55 @@ def cmd_node(args: argparse.Namespace) -> int:
     return node_main(args)
 
 
+def _format_quantize(manifest: dict) -> str:
+    from perception.data import OUTPUTS
+
+    metrics, calibration = manifest["metrics"], manifest["calibration"]
+    header = ("model", *(f"R² {o}" for o in OUTPUTS), *(f"MAE {o}" for o in OUTPUTS))
+    rows = [header] + [(kind, *(_fmt(metrics[kind]["r2"][o]) for o in OUTPUTS),
+                        *(f"{metrics[kind]['mae'][o]:.3f}" for o in OUTPUTS))
+                       for kind in ("float", "int8")]
+    widths = [max(len(r[i]) for r in rows) for i in range(len(header))]
+    lines = [f"{manifest['model']}: int8 calibrated on {calibration['samples']} training "
+             f"samples (seed {calibration['seed']}); test split, {metrics['int8']['n']} "
+             f"samples (MAE in m, phi in rad)"]
+    lines += ["  ".join(c.rjust(w) for c, w in zip(r, widths)) for r in rows]
+    verdict = "within" if metrics["within_tolerance"] else "OUTSIDE"
+    lines.append(f"largest R² loss {metrics['max_r2_loss']:+.4f}: {verdict} the "
+                 f"{metrics['tolerance']:g} tolerance")
+    return "\n".join(lines)
+
+
+def cmd_quantize(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    import torch
+
+    from perception.data import open_dataset
+    from perception.quantize import QuantizeConfig, quantize_run
+    from perception.runtime import resolve_model
+
+    torch.set_num_threads(args.threads)
+    config = QuantizeConfig(model=resolve_model(args.model), data=Path(args.data),
+                            out=Path(args.out), seed=args.seed, samples=args.calibration)
+    try:
+        manifest = quantize_run(config, open_dataset(args.data),
+                                command=["perception", *args.argv], progress=not args.quiet)
+    except OSError as exc:
+        sys.stderr.write(f"perception quantize: error: {exc}\n")
+        return 2
+    print(json.dumps(manifest) if args.json else _format_quantize(manifest))
+    return 0
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from perception.bench import format_table, run_bench
+
+    result = run_bench(args.repeats, progress=not args.quiet)
+    print(json.dumps(result) if args.json else format_table(result))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="perception",
                      description="StateFly perception: PULP-Frontnet and its vision-state "
@@ -289,6 +345,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--state-size", type=int, choices=TRAIN_STATE_SIZES, default=1,
                    metavar="N", help="state input of stateful models: 1 = pitch (default), "
                                      "2 = pitch and roll")
+    p.add_argument("--init", metavar="MODEL",
+                   help="start from this model.pt (same architecture): continue a finished "
+                        "run with a fresh schedule")
+    p.add_argument("--lr", type=_positive(float), default=1e-3,
+                   help="initial learning rate (default 1e-3, the paper's)")
     p.add_argument("--no-augment", action="store_true", help="train on central windows")
     p.add_argument("--quiet", action="store_true", help="no progress bar or epoch lines")
     p.set_defaults(func=cmd_train)
@@ -343,6 +404,45 @@ def build_parser() -> argparse.ArgumentParser:
                    help="standard deviation of the extra latency (default 0)")
     p.add_argument("--seed", type=int, default=0, help="seed of the jitter")
     p.set_defaults(func=cmd_node)
+
+    p = sub.add_parser("quantize", help="8-bit post-training quantisation of a trained model",
+                       description="Quantise a float model as the GAP8 runs it: the "
+                                   "convolutional backbone in int8, calibrated on training-"
+                                   "split samples; the state branch and the regressor in "
+                                   "float (perception.quantize). Writes OUT/model_int8.pt and "
+                                   "OUT/manifest_int8.json with float and int8 R² and MAE on "
+                                   "the test split. Deterministic for a seed and thread count.")
+    p.add_argument("--model", required=True, metavar="NAME|PATH",
+                   help="stateless, mlp (= stateful), a run directory or its model.pt")
+    p.add_argument("--data", required=True, metavar="DIR",
+                   help="dataset: its train split calibrates, its test split evaluates")
+    p.add_argument("--out", required=True, metavar="DIR",
+                   help="directory for model_int8.pt and manifest_int8.json")
+    p.add_argument("--seed", type=int, required=True, metavar="S",
+                   help="seed of the calibration sample")
+    p.add_argument("--calibration", type=_positive(int), default=QUANTIZE_CALIBRATION,
+                   metavar="N", help=f"calibration samples (default {QUANTIZE_CALIBRATION})")
+    p.add_argument("--threads", type=_positive(int), default=1, metavar="T",
+                   help="torch threads (default 1)")
+    p.add_argument("--json", action="store_true", help="print the manifest")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_quantize)
+
+    p = sub.add_parser("bench", help="speed of renderer, inference and training beside their "
+                                     "anchors",
+                       description="Renderer ms/frame, inference ms/frame (batch 1, one core: "
+                                   "stock eager torch, the node's float and int8 runtimes) and "
+                                   "training images/s, each beside its anchor (the 1 ms target,"
+                                   " the GAP8's 20.8 ms, ~270 images/s on 2 cores), measured "
+                                   "side by side in one run; medians over repeats "
+                                   "(perception.bench).")
+    p.add_argument("--json", action="store_true",
+                   help='print {"rows": [{name, value, unit, anchor, anchor_value, speedup, '
+                        'vs_eager, repeats}, ...], "repeats": N, "machine": {...}}')
+    p.add_argument("--repeats", type=_positive(int), default=BENCH_REPEATS, metavar="N",
+                   help=f"timed repeats of each measurement (default {BENCH_REPEATS})")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_bench)
     return parser
 
 

@@ -102,6 +102,10 @@ class TrainConfig:
     batch_size: int = BATCH_SIZE
     epoch_samples: int = EPOCH_SAMPLES
     augment: AugmentConfig | None = field(default_factory=AugmentConfig)
+    #: Start from this model's weights (a model.pt of the same architecture) instead of
+    #: the seeded initialisation: continuing a finished run with a fresh schedule.
+    init: Path | None = None
+    lr: float = LR
 
     def identity(self, dataset: Dataset) -> dict:
         """What a checkpoint must share with the command resuming it (JSON values, so
@@ -109,7 +113,9 @@ class TrainConfig:
         return json.loads(json.dumps({"model": self.model, "state_size": self.state_size, "seed": self.seed,
                 "batch_size": self.batch_size, "epoch_samples": self.epoch_samples,
                 "augment": None if self.augment is None else dataclasses.asdict(self.augment),
-                "data_sha256": dataset.checksum}))
+                "data_sha256": dataset.checksum,
+                **({} if self.init is None else {"init_sha256": sha256_file(self.init),
+                                                 "lr": self.lr})}))
 
 
 def epoch_order(n_train: int, seed: int, epoch: int, epoch_samples: int) -> np.ndarray:
@@ -173,6 +179,25 @@ def _validate(model: Frontnet, dataset: Dataset, val_idx: np.ndarray) -> np.ndar
     return np.abs(prediction - dataset.labels[val_idx]).mean(axis=0)
 
 
+def _load_init(model: Frontnet, path: Path) -> None:
+    """The weights of ``path`` into ``model``, which must be the same architecture."""
+    init = load_model(path)
+    if (init.name, init.state_size) != (model.name, model.state_size):
+        raise RunError(f"{path}: a {init.name} model (state size {init.state_size}) cannot "
+                       f"start a {model.name} run (state size {model.state_size})")
+    model.load_state_dict(init.state_dict())
+
+
+def _init_record(path: Path) -> dict:
+    """The starting model of a continued run, with its own manifest when it has one (so
+    the manifest holds the whole chain of commands)."""
+    record: dict = {"path": str(path), "sha256": sha256_file(path)}
+    manifest = path.with_name("manifest.json")
+    if manifest.exists():
+        record["manifest"] = json.loads(manifest.read_text())
+    return record
+
+
 def _atomic_torch_save(obj: object, path: Path) -> None:
     tmp = path.with_name(path.name + ".tmp")
     torch.save(obj, tmp)
@@ -198,7 +223,9 @@ def train(config: TrainConfig, *, command: list[str] | None = None,
 
     torch.manual_seed(config.seed)
     model = build_model(config.model, config.state_size).to(memory_format=torch.channels_last)
-    optimiser = torch.optim.Adam(model.parameters(), lr=LR)
+    if config.init is not None:
+        _load_init(model, config.init)
+    optimiser = torch.optim.Adam(model.parameters(), lr=config.lr)
     scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(
         optimiser, mode="min", factor=LR_FACTOR, patience=LR_PATIENCE, threshold=IMPROVEMENT)
     identity = config.identity(dataset)
@@ -279,9 +306,10 @@ def _write_manifest(config: TrainConfig, dataset: Dataset, run: dict, stopped: s
                  "split_counts": dataset.manifest["split_counts"]},
         "schedule": {"batch_size": config.batch_size, "epoch_samples": config.epoch_samples,
                      "max_epochs": config.epochs, "max_minutes": config.max_minutes,
-                     "lr": LR, "lr_factor": LR_FACTOR, "lr_patience": LR_PATIENCE,
+                     "lr": config.lr, "lr_factor": LR_FACTOR, "lr_patience": LR_PATIENCE,
                      "patience": PATIENCE, "threads": config.threads,
                      "augment": config.identity(dataset)["augment"]},
+        **({} if config.init is None else {"init": _init_record(Path(config.init))}),
         "stopped": stopped,
         "epochs": run["epoch"],
         "best_epoch": run["best_epoch"],

@@ -4,17 +4,22 @@
              [--model stateful|stateless|oracle|PATH] [--int8] [--duration SEC]
              [--link-ber P] [--link-drop P] [--link-cut START,END] [--kill-node-at SEC]
              [--out FILE.mcap] [--realtime] [--json]
+    sitl campaign [--subjects stand,kneel] [--models stateful,stateless] [--subject-ids 1,2,3]
+                  [--flights 5] [--duration SEC] [--int8] [--workers N]
+                  [--executor local|ray] [--address RAY_ADDRESS] [--json] --out DIR
     sitl scenarios [--json]
     sitl bench [--duration SEC] [--repeats N] [--json]
 
-Exit status: 0 success, 1 the flight crashed, 2 bad input (one-line error), 130 Ctrl-C
-(the log is closed and kept).
+Exit status: 0 success, 1 the flight crashed (campaign: a flight crashed or failed), 2 bad
+input (one-line error), 130 Ctrl-C (the log is closed and kept; a campaign resumes when
+rerun).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
 import time
 from dataclasses import asdict, replace
@@ -147,6 +152,35 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 1 if summary.crashed else 0
 
 
+def _comma_list(option: str, text: str, kind: type = str) -> tuple:
+    try:
+        return tuple(kind(v.strip()) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise ConfigError(f"{option}: expected a comma-separated list of "
+                          f"{kind.__name__}, got {text!r}") from None
+
+
+def cmd_campaign(args: argparse.Namespace) -> int:
+    from sitl.campaign import (NAMED_MODELS, CampaignGrid, CampaignInterrupted,
+                               CampaignOptions, format_report, run_campaign)
+
+    models = tuple(m if m in NAMED_MODELS else str(Path(m).resolve())
+                   for m in _comma_list("--models", args.models))
+    grid = CampaignGrid(scenarios=_comma_list("--subjects", args.subjects), models=models,
+                        subject_ids=_comma_list("--subject-ids", args.subject_ids, int),
+                        flights=args.flights, duration_s=args.duration, int8=args.int8)
+    options = CampaignOptions(grid, Path(args.out), executor=args.executor,
+                              workers=args.workers, address=args.address,
+                              command=shlex.join(["sitl", *sys.argv[1:]]))
+    try:
+        report = run_campaign(options, progress=not args.json)
+    except CampaignInterrupted as exc:
+        print(f"sitl: {exc}", file=sys.stderr)
+        return 130
+    print(json.dumps(asdict(report)) if args.json else format_report(report))
+    return 0 if report.success else 1
+
+
 def cmd_scenarios(args: argparse.Namespace) -> int:
     rows = [(name, load_scenario(name).description) for name in builtin_scenarios()]
     if args.json:
@@ -195,6 +229,32 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--realtime", action="store_true", help="pace to the wall clock")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=cmd_run)
+
+    p = sub.add_parser("campaign", help="fly the paper's in-field experiment: many flights",
+                       description="Fly scenarios x models x subjects x flights (default: the "
+                                   "paper's 60 flights), one MCAP each and a manifest "
+                                   "(DIR/campaign.json) in DIR; rerun to resume.")
+    p.add_argument("--subjects", default="stand,kneel", metavar="LIST",
+                   help="the subject's behaviours, i.e. the scenarios (default: stand,kneel)")
+    p.add_argument("--models", default="stateful,stateless", metavar="LIST",
+                   help="stateful, stateless, oracle (the truth-fed GAP8) or model paths "
+                        "(default: stateful,stateless)")
+    p.add_argument("--subject-ids", default="1,2,3", metavar="LIST",
+                   help="built-in subjects (default: 1,2,3)")
+    p.add_argument("--flights", type=int, default=5,
+                   help="flights per scenario, model and subject (default: 5)")
+    p.add_argument("--duration", type=float, metavar="SEC",
+                   help="simulated seconds per flight (default: the scenario's, 20 s)")
+    p.add_argument("--int8", action="store_true", help="run the CNNs quantised to 8 bits")
+    p.add_argument("--workers", type=int, metavar="N",
+                   help="worker processes (default: one per CPU; ray: per cluster CPU)")
+    p.add_argument("--executor", choices=("local", "ray"), default="local",
+                   help="a process pool on this machine (default) or Ray actors")
+    p.add_argument("--address", metavar="RAY_ADDRESS",
+                   help="the Ray cluster to join (default: start a local Ray)")
+    p.add_argument("--out", required=True, metavar="DIR", help="the campaign's folder")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.set_defaults(func=cmd_campaign)
 
     p = sub.add_parser("scenarios", help="list the built-in scenarios")
     p.add_argument("--json", action="store_true")

@@ -93,18 +93,21 @@ class NodeProcess:
         """SIGKILL the process (fault injection)."""
         self._proc.kill()
 
-    def close(self) -> None:
-        """End the process (closing its input ends it cleanly)."""
+    def close(self, wait: bool = False) -> None:
+        """End the process: closing its input ends it cleanly. Without ``wait`` it is left
+        to exit by itself (torch's teardown takes about a second, which a command's user
+        need not wait for)."""
         if self._proc.stdin and not self._proc.stdin.closed:
             try:
                 self._proc.stdin.close()
             except OSError:
                 pass
-        try:
-            self._proc.wait(timeout=STOP_TIMEOUT_S)
-        except subprocess.TimeoutExpired:
-            self._proc.kill()
-            self._proc.wait()
+        if wait:
+            try:
+                self._proc.wait(timeout=STOP_TIMEOUT_S)
+            except subprocess.TimeoutExpired:
+                self._proc.kill()
+                self._proc.wait()
         for stream in (self._proc.stdout, self._proc.stderr):
             stream.close()
 

@@ -187,10 +187,14 @@ class World:
             add("stm32", self.clock.step_ns, self._stm32)
             add("gap8 link", period_ns(100), self._gap8_link)
             add("crash check", period_ns(100), self._crash_check)
-            if self.oracle is not None:
-                add("camera", period_ns(CAMERA_RATE_HZ), self._camera)
-            elif self._perception is not None:
-                add("camera", period_ns(CAMERA_RATE_HZ), self._camera_frame)
+            if self.oracle is not None or self._perception is not None:
+                # Tasks fire on the physics grid: 48 Hz frames would come 20 or 21 ms
+                # apart and the 20 ms ones find the GAP8 still busy (20.8 ms). So the
+                # period is rounded up to the grid: 21 ms at 1 kHz, 47.6 frames/s.
+                step = self.clock.step_ns
+                camera_ns = -(-period_ns(CAMERA_RATE_HZ) // step) * step
+                add("camera", camera_ns,
+                    self._camera if self.oracle is not None else self._camera_frame)
         if self.pilot is not None:
             add("control", period_ns(500), self._control)
             add("mission", period_ns(100), self._mission)

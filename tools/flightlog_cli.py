@@ -1,0 +1,446 @@
+"""``flightlog``: the flight-log tools (definitions and choices in :mod:`tools.flightlog`).
+
+    flightlog info FILE [--json]
+    flightlog mae FILE|DIR... [--by model,scenario,subject] [--models BASE,NEW] [--json]
+    flightlog plot FILE|DIR... --out FIG.png [--target truth|follow] [--json]
+    flightlog compare FILE|DIR... [--models BASE,NEW] [--json]
+    flightlog export FILE [--csv DIR] [--tlog OUT.tlog] [--rate HZ] [--json]
+
+Exit status: 0 success, 2 bad input (a missing, empty or non-MCAP file, an analysis the
+logs do not allow; one line on stderr), 130 Ctrl-C. A truncated log (killed run) is read
+up to its last complete record, with a warning saying how much was recovered.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, TypeVar
+
+import numpy as np
+from tqdm import tqdm
+
+from perception.data import OUTPUTS
+from tools import flightlog as fl
+from tools.logreader import FlightLog, LogError, open_log
+
+PROG = "flightlog"
+#: The figure: fixed size and resolution, so the PNG is FIGURE_PX pixels.
+FIGURE_SIZE_IN = (11.0, 7.0)
+FIGURE_DPI = 100
+FIGURE_PX = (round(FIGURE_SIZE_IN[0] * FIGURE_DPI), round(FIGURE_SIZE_IN[1] * FIGURE_DPI))
+UNITS = {"x": "m", "y": "m", "z": "m", "phi": "rad"}
+
+T = TypeVar("T")
+
+
+def _warn(message: str) -> None:
+    tqdm.write(f"{PROG}: warning: {message}", file=sys.stderr)  # above a progress bar
+
+
+def _each_log(paths: Sequence[str], read: Callable[[FlightLog], T]) -> list[T]:
+    """``read`` applied to every log named (directories searched), with a progress bar on
+    a terminal and a warning for each recovered (truncated) file."""
+    logs = fl.find_logs(paths)
+    results = []
+    for path in tqdm(logs, unit="log", disable=None if len(logs) > 1 else True,
+                     leave=False, file=sys.stderr):
+        log = open_log(path)
+        if log.recovered:
+            _warn(fl.recovery_note(log))
+        results.append(read(log))
+    return results
+
+
+def _models(text: str) -> tuple[str, str]:
+    names = [n.strip() for n in text.split(",")]
+    if len(names) != 2 or not all(names) or names[0] == names[1]:
+        raise argparse.ArgumentTypeError(f"expected BASE,NEW (two model names), got {text!r}")
+    return names[0], names[1]
+
+
+def _group_keys(text: str) -> tuple[str, ...]:
+    try:
+        return fl.check_group_keys([k.strip() for k in text.split(",") if k.strip()])
+    except fl.FlightlogError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _finite(x: Any) -> Any:
+    """JSON-safe: NaN and infinities become None (recursively)."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, np.ndarray):
+        return _finite(x.tolist())
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    if isinstance(x, np.generic):
+        return _finite(x.item())
+    return x
+
+
+def _print_json(obj: Any) -> None:
+    print(json.dumps(_finite(obj), indent=1))
+
+
+def _num(x: float | None, fmt: str = ".3f") -> str:
+    return "-" if x is None or not math.isfinite(x) else format(x, fmt)
+
+
+def _pct(x: float | None) -> str:
+    return "n/a" if x is None else f"{x:+.0f} %"
+
+
+def _meta_dict(meta: fl.FlightMeta) -> dict[str, Any]:
+    return {"path": str(meta.path), "scenario": meta.scenario, "behaviour": meta.behaviour,
+            "subject": meta.subject, "model": meta.model, "seed": meta.seed,
+            "flight": meta.flight, "recovered": meta.recovered}
+
+
+# --- info ---------------------------------------------------------------------------------
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    info = fl.log_info(open_log(args.file))
+    meta, s = info.meta, info.summary
+    if args.json:
+        _print_json({
+            **_meta_dict(meta), "cnn_enable_s": meta.cnn_enable_s,
+            "cnn_enabled_ns": info.enabled_ns, "file_bytes": s.file_bytes,
+            "valid_bytes": s.valid_bytes, "messages": s.message_count,
+            "start_ns": s.start_ns, "end_ns": s.end_ns, "duration_s": info.duration_s,
+            "metadata": dict(meta.metadata),
+            "topics": [{"topic": t.topic, "schema": t.schema, "messages": t.messages,
+                        "first_ns": t.first_ns, "last_ns": t.last_ns, "rate_hz": t.rate_hz}
+                       for t in info.topics],
+            "events": [{"t_ns": e.t_ns, "level": e.level, "name": e.name,
+                        "message": e.message} for e in info.events]})
+        return 0
+    span = ("no messages" if s.start_ns is None else
+            f"{info.duration_s:.2f} s ({s.start_ns / 1e9:.3f} to {s.end_ns / 1e9:.3f} s)")
+    print(f"{meta.path}: {s.file_bytes:,} bytes, {s.message_count:,} messages, {span}")
+    if meta.recovered:
+        share = 100.0 * s.valid_bytes / s.file_bytes if s.file_bytes else 0.0
+        upto = "" if s.end_ns is None else f" up to t = {s.end_ns / 1e9:.3f} s"
+        print(f"  RECOVERED: no footer (the writer did not finish); {s.message_count:,} "
+              f"messages{upto} from the first {s.valid_bytes:,} of {s.file_bytes:,} bytes "
+              f"({share:.1f} %); anything after the last complete record is lost")
+    print(f"  scenario {meta.scenario} (behaviour {meta.behaviour or '?'}), subject "
+          f"{meta.subject or '?'}, model {meta.model or '?'}, seed {meta.seed}"
+          + (f", flight {meta.flight}" if meta.flight is not None else ""))
+    planned = "" if meta.cnn_enable_s is None else f" (planned {meta.cnn_enable_s:.2f} s)"
+    enabled = "never" if info.enabled_ns is None else f"at {info.enabled_ns / 1e9:.3f} s"
+    print(f"  CNN output enabled {enabled}{planned}")
+    version = meta.metadata.get("statefly_version", "?")
+    revision = meta.metadata.get("git_revision", "")[:12] or "unknown"
+    print(f"  statefly {version}, git {revision}")
+    width = max([len(t.topic) for t in info.topics] + [5])
+    schema_width = max([len(t.schema) for t in info.topics] + [6])
+    print(f"\n{'topic':<{width}}  {'schema':<{schema_width}}  {'messages':>8}  {'rate Hz':>8}")
+    for t in info.topics:
+        print(f"{t.topic:<{width}}  {t.schema:<{schema_width}}  {t.messages:>8,}  "
+              f"{_num(t.rate_hz, '8.1f'):>8}")
+    print(f"\nevents ({len(info.events)}):")
+    for e in info.events:
+        print(f"  {e.t_ns / 1e9:8.3f} s  {e.level:<7}  {e.name:<6}  {e.message}")
+    return 0
+
+
+# --- mae ----------------------------------------------------------------------------------
+
+
+def _flight_row(f: fl.FlightMae) -> dict[str, Any]:
+    return {**_meta_dict(f.meta), "mae": f.mae, "n": f.n, "unmatched": f.unmatched,
+            "invalid": f.invalid, "predictions": f.predictions}
+
+
+def format_mae_table(flights: Sequence[fl.FlightMae], groups: Sequence[fl.GroupMae],
+                     changes: Sequence[fl.ModelChange], by: Sequence[str]) -> str:
+    """The per-flight table, the grouped table and the paper-style change lines."""
+    head = f"{'x [m]':>7} {'y [m]':>7} {'z [m]':>7} {'phi [rad]':>9}"
+
+    def values(mae: fl.Mae | None) -> str:
+        if mae is None:
+            return f"{'-':>7} {'-':>7} {'-':>7} {'-':>9}"
+        return f"{mae['x']:7.3f} {mae['y']:7.3f} {mae['z']:7.3f} {mae['phi']:9.3f}"
+
+    name_width = max([len(str(f.meta.path)) for f in flights] + [6])
+    lines = ["MAE per flight (predictions matched to the truth by capture time)",
+             f"{'flight':<{name_width}} {'model':<10} {'scenario':<9} {'subj':>4} "
+             f"{'n':>6} {'unmat':>5} {'inval':>5} {head}"]
+    for f in flights:
+        m = f.meta
+        lines.append(f"{str(m.path):<{name_width}} {m.model:<10} {m.scenario:<9} "
+                     f"{m.subject:>4} {f.n:>6} {f.unmatched:>5} {f.invalid:>5} {values(f.mae)}")
+    widths = [max([len(g.key[k]) for g in groups] + [len(k)]) for k in by]
+    key_head = " ".join(f"{k:<{w}}" for k, w in zip(by, widths))
+    lines += ["", f"MAE by {', '.join(by)} (pooled over the matched predictions)",
+              f"{key_head} {'flights':>7} {'n':>7} {head}"]
+    for g in groups:
+        key = " ".join(f"{g.key[k]:<{w}}" for k, w in zip(by, widths))
+        lines.append(f"{key} {g.flights:>7} {g.n:>7} {values(g.mae)}")
+    for c in changes:
+        where = ", ".join(f"{k} {v}" for k, v in c.context.items())
+        parts = [f"{o} {c.baseline.mae[o]:.2f} → {c.new.mae[o]:.2f} {UNITS[o]} "
+                 f"({_pct(c.change_pct[o])})" for o in OUTPUTS]
+        lines += ["", f"{where + ': ' if where else ''}MAE {c.baseline.key['model']} → "
+                      f"{c.new.key['model']}: " + ", ".join(parts)]
+    return "\n".join(lines)
+
+
+def cmd_mae(args: argparse.Namespace) -> int:
+    flights = _each_log(args.paths, fl.flight_mae)
+    groups = fl.group_mae(flights, args.by)
+    changes = fl.model_changes(groups, *args.models)
+    if args.json:
+        _print_json({
+            "by": list(args.by),
+            "flights": [_flight_row(f) for f in flights],
+            "groups": [{**g.key, "flights": g.flights, "n": g.n, "mae": g.mae} for g in groups],
+            "changes": [{**c.context, "baseline": c.baseline.key["model"],
+                         "new": c.new.key["model"], "baseline_mae": c.baseline.mae,
+                         "new_mae": c.new.mae, "change_pct": c.change_pct} for c in changes]})
+    else:
+        print(format_mae_table(flights, groups, changes, args.by))
+    return 0
+
+
+# --- compare ------------------------------------------------------------------------------
+
+
+def cmd_compare(args: argparse.Namespace) -> int:
+    flights = _each_log(args.paths, fl.flight_mae)
+    result = fl.compare(flights, *args.models)
+    if args.json:
+        _print_json({
+            "baseline": result.baseline, "new": result.new, "n_pairs": len(result.pairs),
+            "min_p": result.min_p, "note": result.note, "test": "wilcoxon signed-rank, "
+            "two-sided, paired by (scenario, subject, flight)",
+            "outputs": {o: {result.baseline: c.baseline_mae, result.new: c.new_mae,
+                            "change_pct": c.change_pct, "p": c.p}
+                        for o, c in result.outputs.items()},
+            "pairs": [{"scenario": p.scenario, "subject": p.subject, "flight": p.index,
+                       result.baseline: str(p.baseline.meta.path),
+                       result.new: str(p.new.meta.path)} for p in result.pairs],
+            "unpaired": [str(f.meta.path) for f in result.unpaired]})
+        return 0
+    print(f"{result.baseline} → {result.new}: {len(result.pairs)} pairs by (scenario, subject, "
+          f"flight); mean of the per-flight MAE; paired Wilcoxon signed-rank, two-sided")
+    print(f"{'output':<10} {result.baseline:>10} {result.new:>10} {'change':>8} {'p':>8}")
+    for o, c in result.outputs.items():
+        print(f"{o + ' [' + UNITS[o] + ']':<10} {c.baseline_mae:10.3f} {c.new_mae:10.3f} "
+              f"{_pct(c.change_pct):>8} {c.p:8.4f}")
+    if result.note:
+        print(f"note: {result.note}")
+    if result.unpaired:
+        print(f"unpaired ({len(result.unpaired)}): "
+              + ", ".join(str(f.meta.path) for f in result.unpaired))
+    return 0
+
+
+# --- plot ---------------------------------------------------------------------------------
+
+
+def render_figure(curves: Sequence[fl.FollowCurves], out: Path, target: str) -> None:
+    """The in-field figure: per scenario (rows) horizontal distance and vertical delta
+    (columns), one mean line and band per model. Bare Figure on the Agg canvas: no GUI."""
+    from matplotlib.figure import Figure
+
+    scenarios = list(dict.fromkeys(c.scenario for c in curves))
+    models = sorted({c.model for c in curves})
+    palette = {fl.BASELINE_MODEL: "tab:orange", fl.NEW_MODEL: "tab:blue"}
+    spare = iter(["tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:gray"])
+    colours = {m: palette.get(m) or next(spare, "black") for m in models}
+    fig = Figure(figsize=FIGURE_SIZE_IN, dpi=FIGURE_DPI)
+    axes = fig.subplots(len(scenarios), 2, squeeze=False, sharex=True)
+    letters = iter("ABCDEFGHIJKLMNOPQRSTUVWXYZ")
+    what = "target (truth)" if target == "truth" else "/follow/target"
+    for row, scenario in zip(axes, scenarios):
+        for ax, name, label in ((row[0], "horizontal", f"horizontal distance from {what} [m]"),
+                                (row[1], "vertical", "vertical delta, drone − target [m]")):
+            for c in (c for c in curves if c.scenario == scenario):
+                band = getattr(c, name)
+                ax.plot(c.t_s, band.mean, color=colours[c.model],
+                        label=f"{c.model} (n = {c.flights})")
+                ax.fill_between(c.t_s, band.low, band.high, color=colours[c.model],
+                                alpha=0.25, linewidth=0)
+            if name == "vertical":
+                ax.axhline(0.0, color="k", lw=0.5)
+            ax.set_title(f"{next(letters)}) {scenario}: {name}", fontsize=10)
+            ax.set_ylabel(label, fontsize=9)
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=8)
+    for ax in axes[-1]:
+        ax.set_xlabel("time since the CNN output was enabled [s]")
+    fig.suptitle(f"mean and {fl.CONFIDENCE:.0%} confidence interval over flights", fontsize=10)
+    fig.tight_layout()
+    try:
+        fig.savefig(out, dpi=FIGURE_DPI)  # no bbox_inches="tight": it would change the size
+    except OSError as exc:
+        raise fl.FlightlogError(f"{out}: cannot write ({exc.strerror})") from None
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    def read(log: FlightLog) -> tuple[fl.FlightMeta, fl.FollowSeries]:
+        meta = fl.read_meta(log)
+        return meta, fl.read_follow(log, meta, args.target)
+
+    usable = []
+    for meta, series in _each_log(args.paths, read):
+        why = fl.plottable(series)
+        if why is None:
+            usable.append((meta, series))
+        else:
+            _warn(f"{meta.path}: left out of the figure: {why}")
+    curves = fl.follow_curves(usable, rate_hz=args.rate)
+    render_figure(curves, args.out, args.target)
+    if args.json:
+        _print_json({"out": str(args.out), "width_px": FIGURE_PX[0], "height_px": FIGURE_PX[1],
+                     "target": args.target, "confidence": fl.CONFIDENCE, "curves": [
+                         {"scenario": c.scenario, "model": c.model, "flights": c.flights,
+                          "t_s": c.t_s, **{name: {"mean": b.mean, "low": b.low,
+                                                  "high": b.high, "n": b.n}
+                                           for name, b in (("horizontal", c.horizontal),
+                                                           ("vertical", c.vertical))}}
+                         for c in curves]})
+    else:
+        for c in curves:
+            covered = c.t_s[c.horizontal.n > 0]
+            print(f"{c.scenario:<8} {c.model:<10} {c.flights:>3} flights, data from "
+                  f"{covered[0]:.1f} to {covered[-1]:.1f} s after the CNN was enabled")
+        print(f"wrote {args.out} ({FIGURE_PX[0]}x{FIGURE_PX[1]} px)")
+    return 0
+
+
+# --- export -------------------------------------------------------------------------------
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    if args.csv is None and args.tlog is None:
+        raise fl.FlightlogError("export: give --csv DIR, --tlog OUT.tlog or both")
+    log = open_log(args.file)
+    if log.recovered:
+        _warn(fl.recovery_note(log))
+    report: dict[str, Any] = {"file": str(log.path)}
+    if args.csv is not None:
+        written = fl.export_csv(log, args.csv, args.rate)
+        report["csv"] = {"dir": str(args.csv), "rate_hz": args.rate, "rows": written}
+    if args.tlog is not None:
+        traffic = fl.export_tlog(log, args.tlog)
+        per_direction = {d: sum(f.direction == d for f in traffic.frames)
+                         for d in traffic.bytes_received}
+        report["tlog"] = {"file": str(args.tlog), "frames": len(traffic.frames),
+                          "frames_by_direction": per_direction,
+                          "bytes_received": traffic.bytes_received,
+                          "bytes_discarded": traffic.bytes_discarded,
+                          "crc_errors": traffic.crc_errors}
+    if args.json:
+        _print_json(report)
+        return 0
+    if "csv" in report:
+        files = ", ".join(f"{name} ({rows:,} rows)" for name, rows in report["csv"]["rows"].items())
+        print(f"wrote {args.csv}/ at {args.rate:g} Hz: {files}")
+    if "tlog" in report:
+        t = report["tlog"]
+        detail = "; ".join(f"{d}: {n:,} frames, {t['bytes_discarded'][d]:,} of "
+                           f"{t['bytes_received'][d]:,} bytes not in a frame"
+                           for d, n in t["frames_by_direction"].items())
+        print(f"wrote {args.tlog}: {t['frames']:,} MAVLink frames ({detail})")
+    return 0
+
+
+# --- the parser ---------------------------------------------------------------------------
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=PROG, description="StateFly flight-log tools: info, prediction MAE, the "
+                               "in-field figure, the paired model comparison, exports.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    models = dict(type=_models, default=(fl.BASELINE_MODEL, fl.NEW_MODEL), metavar="BASE,NEW",
+                  help=f"the two models compared (default: {fl.BASELINE_MODEL},{fl.NEW_MODEL})")
+    paths = dict(nargs="+", metavar="FILE|DIR", help="flight logs, or directories of *.mcap")
+
+    p = sub.add_parser("info", help="topics, counts, rates, metadata and events of one log",
+                       description="What one flight log holds: topics with counts and rates, "
+                                   "duration, scenario, model, seed, subject, events; for a "
+                                   "truncated log, how much was recovered.")
+    p.add_argument("file", metavar="FILE")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_info)
+
+    p = sub.add_parser("mae", help="MAE of the predictions, per flight and grouped",
+                       description="MAE of the predictions against the ground truth of the "
+                                   "same capture time (x, y, z in m; phi in rad, wrapped), per "
+                                   "flight and per group, with the change between models.")
+    p.add_argument("paths", **paths)
+    p.add_argument("--by", type=_group_keys, default=fl.DEFAULT_GROUP_BY, metavar="KEYS",
+                   help=f"comma-separated group keys from {','.join(fl.GROUP_KEYS)} "
+                        f"(default: {','.join(fl.DEFAULT_GROUP_BY)})")
+    p.add_argument("--models", **models)
+    p.add_argument("--json", action="store_true", help="per flight and per group: mae and n")
+    p.set_defaults(func=cmd_mae)
+
+    p = sub.add_parser("plot", help="the paper's in-field figure",
+                       description="Per scenario, horizontal distance and vertical delta of "
+                                   "the drone from the target vs time since the CNN output was "
+                                   "enabled: mean and 90 % confidence band per model.")
+    p.add_argument("paths", **paths)
+    p.add_argument("--out", type=Path, required=True, metavar="FIG.png")
+    p.add_argument("--target", choices=("truth", "follow"), default="truth",
+                   help="truth: 1.3 m in front of the true head, at eye level (the paper's); "
+                        "follow: the flight stack's /follow/target (default: truth)")
+    p.add_argument("--rate", type=float, default=fl.PLOT_RATE_HZ, metavar="HZ",
+                   help=f"resampling grid (default: {fl.PLOT_RATE_HZ:g} Hz)")
+    p.add_argument("--json", action="store_true", help="print the curves as JSON")
+    p.set_defaults(func=cmd_plot)
+
+    p = sub.add_parser("compare", help="paired comparison of two models (Wilcoxon)",
+                       description="Stateful vs stateless flights paired by scenario, subject "
+                                   "and flight index (or seed): MAE per output for each, the "
+                                   "change in %, the paired Wilcoxon signed-rank p.")
+    p.add_argument("paths", **paths)
+    p.add_argument("--models", **models)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("export", help="resampled CSV files and/or the link as a .tlog",
+                       description="--csv: one time-aligned CSV per topic group on a common "
+                                   "grid (zero-order hold), plus perception.csv per frame and "
+                                   "events.csv; --tlog: the raw link traffic as a MAVLink "
+                                   "telemetry log for pymavlink's tools.")
+    p.add_argument("file", metavar="FILE")
+    p.add_argument("--csv", type=Path, metavar="DIR", help="write the CSV files here")
+    p.add_argument("--tlog", type=Path, metavar="OUT.tlog", help="write the link traffic here")
+    p.add_argument("--rate", type=float, default=fl.CSV_RATE_HZ, metavar="HZ",
+                   help=f"CSV grid rate (default: {fl.CSV_RATE_HZ:g} Hz)")
+    p.add_argument("--json", action="store_true", help="print what was written as JSON")
+    p.set_defaults(func=cmd_export)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (LogError, fl.FlightlogError) as exc:
+        print(f"{PROG}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"{PROG}: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        # Output piped into e.g. `head`: stop quietly (and let the exit flush nothing).
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
