@@ -1,0 +1,147 @@
+"""Single-frame inference for the perception node: one 96 x 160 window (and the state) in,
+one head pose out, batch 1, on a fixed number of CPU threads.
+
+:func:`load_runtime` turns a model file into a TorchScript graph traced at batch 1 and
+frozen (parameters become constants, batch norm is folded into the convolutions):
+
+- float: the model in channels-last layout, so that the convolutions run on oneDNN's
+  NHWC kernels or a GEMM without a layout change per layer (REFERENCE §10: eager 1.65 ms,
+  TorchScript-frozen 1.39 ms, channels-last 0.93 ms a frame on one core);
+- int8: the quantised model of :mod:`perception.quantize` (int8 backbone on the ``onednn``
+  engine's kernels, state branch and regressor in float).
+
+``perception bench`` measures both next to stock eager torch: on this project's 2-core CPU,
+with other work beside it, float runs ~2.5x and int8 ~6-7x faster than stock eager (~0.6
+and ~0.2 ms a frame when the core is quiet). For float, ``optimize_for_inference``
+(oneDNN layout), oneDNN's prepacked conv+ReLU ops and ``torch.compile`` were all slower
+than this graph when timed beside it.
+
+Determinism: the graph is fixed at load, warmed up there (TorchScript's profiling executor
+specialises a graph on its first calls), and runs on one thread by default, so equal inputs
+give bit-equal outputs.
+
+Models are named as a shipped name (:data:`perception.weights.SHIPPED`, or an alias of
+:data:`ALIASES`), a run directory, or a file: ``model.pt`` for float, ``model_int8.pt``
+for int8 (a directory or name resolves to the one asked for).
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from perception.evaluate import ModelFileError, load_model
+from perception.models import IMAGE_SHAPE, Frontnet
+from perception.quantize import INT8_FILE, load_int8, quiet_deprecation
+from perception.weights import SHIPPED, shipped_dir
+
+FLOAT_FILE = "model.pt"
+ALIASES = {"stateful": "mlp"}
+"""Other names of shipped models: the node's ``--model stateful`` is the MLP fusion."""
+WARMUP_CALLS = 3
+WINDOW_SHAPE = IMAGE_SHAPE[1:]
+"""Rows, columns of the window the runtime takes: the CNN's 96 x 160."""
+
+
+def resolve_model(path_or_name: str | os.PathLike, int8: bool = False) -> Path:
+    """The model file meant by ``path_or_name`` (module docstring); a shipped name wins over
+    a directory of the same name."""
+    name = str(path_or_name)
+    wanted = INT8_FILE if int8 else FLOAT_FILE
+    if name in SHIPPED or name in ALIASES:
+        return shipped_dir(ALIASES.get(name, name)) / wanted
+    path = Path(path_or_name)
+    if path.is_dir():
+        return path / wanted
+    if path.name in (FLOAT_FILE, INT8_FILE) and path.name != wanted:
+        kind, asked = ("an int8", "float") if path.name == INT8_FILE else ("a float", "int8")
+        raise ModelFileError(f"{path}: {kind} model file, but {asked} was asked for; give "
+                             f"{wanted} or its directory")
+    return path
+
+
+@dataclass(frozen=True, eq=False)
+class Runtime:
+    """A model ready for single-frame inference (:func:`load_runtime`).
+
+    Attributes:
+        model_name: architecture (:data:`perception.models.MODEL_NAMES`).
+        state_size: length of the state input (0: stateless).
+        int8: whether the backbone is the 8-bit quantised one.
+        path: the model file loaded.
+        graph: the frozen TorchScript module, batch 1: ``graph(image[, state]) -> 1 x 4``.
+    """
+
+    model_name: str
+    state_size: int
+    int8: bool
+    path: Path
+    graph: torch.jit.ScriptModule
+
+    def predict(self, window: np.ndarray, state: np.ndarray | None
+                ) -> tuple[float, float, float, float]:
+        """The head pose (x, y, z [m], phi [rad], base frame) seen in ``window`` (uint8
+        96 x 160, the CNN's window of the camera frame) with ``state`` (state_size values:
+        pitch [rad, + nose down], then roll; ignored when stateless)."""
+        if not isinstance(window, np.ndarray) or window.dtype != np.uint8 \
+                or window.shape != WINDOW_SHAPE:
+            got = (f"{window.dtype} {window.shape}" if isinstance(window, np.ndarray)
+                   else type(window).__name__)
+            raise ValueError(f"window must be uint8 {WINDOW_SHAPE[0]} x {WINDOW_SHAPE[1]}, "
+                             f"got {got}")
+        # float32 copy: the frame may be a read-only buffer, torch wants to own its tensor.
+        image = torch.from_numpy(window.astype(np.float32)).view(1, *IMAGE_SHAPE)
+        with torch.inference_mode():
+            if self.state_size:
+                out = self.graph(image, self._state_tensor(state))
+            else:
+                out = self.graph(image)
+        x, y, z, phi = out[0].tolist()
+        return x, y, z, phi
+
+    def _state_tensor(self, state: np.ndarray | None) -> torch.Tensor:
+        values = None if state is None else np.asarray(state, dtype=np.float32).reshape(-1)
+        if values is None or values.shape != (self.state_size,) or not np.isfinite(values).all():
+            raise ValueError(f"{self.model_name}: state must be {self.state_size} finite "
+                             f"value(s), got {None if state is None else np.shape(state)}")
+        return torch.from_numpy(values).view(1, self.state_size)
+
+
+def _trace(model: Frontnet, int8: bool) -> torch.jit.ScriptModule:
+    """``model`` traced at batch 1 and frozen."""
+    if not int8:
+        model = model.to(memory_format=torch.channels_last)
+    image, state = model.example_inputs(1)
+    image = image.contiguous(memory_format=torch.channels_last)
+    inputs = (image,) if state is None else (image, state)
+    with torch.no_grad(), warnings.catch_warnings(), quiet_deprecation():
+        # Frontnet.forward checks its input shapes in Python; at a fixed batch 1 the
+        # tracer's "treated as a constant" warnings are exactly right.
+        warnings.filterwarnings("ignore", category=torch.jit.TracerWarning)
+        # torch 2.13 deprecates TorchScript for torch.compile, which here takes ~30 s to
+        # compile and runs this model slower (0.81 against 0.63 ms a frame, one core).
+        warnings.filterwarnings("ignore", message=r"`torch\.jit\.\w+` is deprecated")
+        graph = torch.jit.freeze(torch.jit.trace(model.eval(), inputs))
+        for _ in range(WARMUP_CALLS):
+            graph(*inputs)
+    return graph
+
+
+def load_runtime(path_or_name: str | os.PathLike, *, int8: bool = False,
+                 threads: int = 1) -> Runtime:
+    """The runtime of a model (module docstring), float or int8; ModelFileError if the file
+    is missing, unreadable or not a StateFly model of that kind.
+
+    Sets torch's intra-op thread count for the process to ``threads`` (the node runs one
+    model on one core: more threads contend, REFERENCE §10)."""
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ValueError(f"threads must be a positive integer, got {threads!r}")
+    path = resolve_model(path_or_name, int8)
+    model = load_int8(path) if int8 else load_model(path)
+    torch.set_num_threads(threads)
+    return Runtime(model.name, model.state_size, int8, path, _trace(model, int8))
