@@ -50,12 +50,13 @@ class NodeConfig:
     """What the node runs for one flight.
 
     ``model``: a shipped name (``stateful`` = ``mlp``, ``stateless``), a run directory or a
-    model file; ``latency_ms``: the modelled inference time of one frame; ``jitter_ms``:
+    model file; ``int8``: run its 8-bit quantised version, as the GAP8 does (the default:
+    0.2-0.3 ms a frame here against 0.6 ms in float, within 0.001 R² of it); ``latency_ms``: the modelled inference time of one frame; ``jitter_ms``:
     standard deviation of a Gaussian whose absolute value is added to it, drawn from a
     generator seeded by ``seed``."""
 
     model: str = "stateful"
-    int8: bool = False
+    int8: bool = True
     latency_ms: float = GAP8_LATENCY_MS
     jitter_ms: float = 0.0
     seed: int = 0

@@ -397,7 +397,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="Unix socket to listen on for camera frames (real time)")
     p.add_argument("--model", default="stateful", metavar="NAME|PATH",
                    help="stateful (= mlp, default), stateless, a run directory or model.pt")
-    p.add_argument("--int8", action="store_true", help="run the 8-bit quantised model")
+    p.add_argument("--int8", action=argparse.BooleanOptionalAction, default=True,
+                   help="run the 8-bit quantised model, as the GAP8 (default; --no-int8: float)")
     p.add_argument("--latency-ms", type=_positive(float), default=20.8, metavar="MS",
                    help="modelled inference time per frame (default 20.8, the GAP8's)")
     p.add_argument("--jitter-ms", type=float, default=0.0, metavar="MS",

@@ -1,7 +1,7 @@
 """``sitl``: fly the simulated Crazyflie.
 
     sitl run [--scenario NAME|FILE] [--subject stand|kneel] [--subject-id 1..3] [--seed S]
-             [--model stateful|stateless|oracle|PATH] [--int8] [--duration SEC]
+             [--model stateful|stateless|oracle|PATH] [--[no-]int8] [--duration SEC]
              [--link-ber P] [--link-drop P] [--link-cut START,END] [--kill-node-at SEC]
              [--out FILE.mcap] [--realtime] [--json]
     sitl campaign [--subjects stand,kneel] [--models stateful,stateless] [--subject-ids 1,2,3]
@@ -29,8 +29,6 @@ from sitl.config import ConfigError
 from sitl.scenario import builtin_scenarios, load_scenario
 
 DEFAULT_SCENARIO = "kneel"
-#: Models by name; anything else is a path.
-MODELS = ("stateful", "stateless", "oracle")
 FLIGHTS_DIR = Path("flights")
 
 
@@ -76,24 +74,21 @@ def _cut_window(text: str) -> tuple[float, float]:
     return start, end
 
 
-def _model_label(model: str) -> str:
-    return Path(model).stem if model not in MODELS else model
-
-
 def _default_log_path(scenario, model: str) -> Path:
     stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
-    return FLIGHTS_DIR / f"{stamp}_{scenario.name}_{_model_label(model)}_s{scenario.seed}.mcap"
+    from sitl.gap8 import model_label
+
+    return FLIGHTS_DIR / f"{stamp}_{scenario.name}_{model_label(model)}_s{scenario.seed}.mcap"
 
 
 def _perception(args: argparse.Namespace, scenario):
     """The node's configuration (None: the truth-fed oracle GAP8 or no GAP8 at all)."""
     from perception.channel import NodeConfig
+    from sitl.gap8 import NAMED_MODELS, ORACLE
 
-    if args.model == "oracle" or scenario.mission.kind != "follow":
-        if args.int8:
-            raise ConfigError("--int8 needs a CNN model (not the oracle, or a follow mission)")
+    if args.model == ORACLE or scenario.mission.kind != "follow":
         return None
-    if args.model not in MODELS and not Path(args.model).exists():
+    if args.model not in NAMED_MODELS and not Path(args.model).exists():
         raise ConfigError(f"--model: {args.model}: no such model file or run directory")
     return NodeConfig(model=args.model, int8=args.int8, seed=scenario.seed)
 
@@ -216,7 +211,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", default="stateful", metavar="NAME|PATH",
                    help="the CNN on the GAP8 side: stateful (the shipped MLP fusion, default), "
                         "stateless, a run directory or model.pt, or oracle (true poses)")
-    p.add_argument("--int8", action="store_true", help="run the model quantised to 8 bits")
+    p.add_argument("--int8", action=argparse.BooleanOptionalAction, default=True,
+                   help="run the model quantised to 8 bits, as the GAP8 does (default; "
+                        "--no-int8: float)")
     p.add_argument("--duration", type=float, metavar="SEC", help="simulated seconds")
     p.add_argument("--link-ber", type=float, metavar="P", help="bit error rate of the link")
     p.add_argument("--link-drop", type=float, metavar="P", help="byte drop probability")
@@ -245,7 +242,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="flights per scenario, model and subject (default: 5)")
     p.add_argument("--duration", type=float, metavar="SEC",
                    help="simulated seconds per flight (default: the scenario's, 20 s)")
-    p.add_argument("--int8", action="store_true", help="run the CNNs quantised to 8 bits")
+    p.add_argument("--int8", action=argparse.BooleanOptionalAction, default=True,
+                   help="run the CNNs quantised to 8 bits, as the GAP8 does (default; "
+                        "--no-int8: float)")
     p.add_argument("--workers", type=int, metavar="N",
                    help="worker processes (default: one per CPU; ray: per cluster CPU)")
     p.add_argument("--executor", choices=("local", "ray"), default="local",

@@ -20,15 +20,26 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import tempfile
 from collections import deque
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from perception import channel as ch
 
 NODE_COMMAND = (sys.executable, "-m", "perception.cli", "node", "--lockstep")
+#: What can play the GAP8, by name (anything else is a model path): the shipped CNNs, or
+#: the truth-fed stand-in :class:`sitl.oracle.OracleGap8`.
+ORACLE = "oracle"
+NAMED_MODELS = ("stateful", "stateless", ORACLE)
 STOP_TIMEOUT_S = 5.0
+
+
+def model_label(model: str) -> str:
+    """A model's name in file names: the name itself, or a path's stem."""
+    return model if model in NAMED_MODELS else Path(model).stem
 
 
 class NodeFailed(Exception):
@@ -47,9 +58,11 @@ class NodeProcess:
     """One ``perception node --lockstep`` child process and its channel."""
 
     def __init__(self) -> None:
+        # stderr goes to a file, not a pipe: a long-lived node that wrote more than a pipe
+        # holds would otherwise block.
+        self._stderr = tempfile.TemporaryFile()
         self._proc = subprocess.Popen(NODE_COMMAND, stdin=subprocess.PIPE,
-                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                      bufsize=0)
+                                      stdout=subprocess.PIPE, stderr=self._stderr, bufsize=0)
         self.channel = ch.Channel(self._proc.stdout, self._proc.stdin)
 
     @property
@@ -86,7 +99,8 @@ class NodeProcess:
             code = self._proc.wait(timeout=STOP_TIMEOUT_S)
         except subprocess.TimeoutExpired:
             return "perception node stopped answering"
-        err = self._proc.stderr.read().decode(errors="replace").strip().splitlines()
+        self._stderr.seek(0)
+        err = self._stderr.read().decode(errors="replace").strip().splitlines()
         return err[-1] if err else f"perception node exited with status {code}"
 
     def kill(self) -> None:
@@ -108,8 +122,8 @@ class NodeProcess:
             except subprocess.TimeoutExpired:
                 self._proc.kill()
                 self._proc.wait()
-        for stream in (self._proc.stdout, self._proc.stderr):
-            stream.close()
+        self._proc.stdout.close()
+        self._stderr.close()
 
     def __enter__(self) -> NodeProcess:
         return self

@@ -132,6 +132,8 @@ class World:
         self.wire = SimWire(scenario.link.baud, scenario.link.faults(), seed=int(
             rngs["wire"].integers(2**63)))
         self.stm32 = Stm32(scenario, self.wire) if pilot == "flight" else None
+        if self.stm32 is not None:
+            self.stm32.on_pose = self._prediction_received
         self.gap8_rx = TappedEnd(self.wire.b)
         self.gap8 = Endpoint(self.gap8_rx, system_id=SYSTEM_ID, component_id=GAP8_COMPONENT,
                              clock=lambda: self.wire.now_ns,
@@ -143,8 +145,6 @@ class World:
         if follow and perception is not None:
             self._own_node = node is None
             self._node = NodeProcess() if node is None else node
-            # The node loads its model while the world builds; the answer is read at run().
-            self._node.reset(perception)
         self._perception = perception if follow else None
         self.oracle = OracleGap8(self.gap8) if follow and perception is None else None
         self.camera = CameraModel(DEFAULT_CAMERA)
@@ -175,6 +175,10 @@ class World:
                     "model": self.model_name,
                     "seed": scenario.seed, **(metadata or {})}
             self.log = FlightLogWriter(log_path, meta)
+        if self._perception is not None:
+            # Last, so a world that failed to build leaves the node idle: it loads its
+            # model while the world finishes; the answer is read at run().
+            self._node.reset(self._perception)
         self._add_tasks()
 
     # -- schedule ---------------------------------------------------------------------------
@@ -483,7 +487,7 @@ class World:
             messages=self.log.messages_written if self.log is not None else 0,
             log=str(self.log.path) if self.log is not None else None,
             final_position_m=truth.position, crashed=self.crashed,
-            frames=bridge.frames if bridge else self._frame_seq,
+            frames=bridge.frames if bridge else (self.oracle.sent if self.oracle else 0),
             frames_dropped=bridge.frames_dropped if bridge else 0,
             link_errors=self._link_errors(),
             perception_failure=bridge.failure if bridge else None)
