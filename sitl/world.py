@@ -65,6 +65,12 @@ RNG_STREAMS = ("imu", "flow", "range", "wire", "perception")
 CAMERA_OFFSET_M: Vec3 = DEFAULT_CAMERA.mount_position_m
 #: Tilt beyond this (from upright) is a crash: the firmware's supervisor cuts at 60°.
 CRASH_TILT_RAD = math.radians(60.0)
+#: Collisions: the Crazyflie within its propeller tips (92 mm motor to motor, 45 mm
+#: propellers), and the person as a cylinder around the head's vertical line up to the
+#: top of the head (a torso half-width; the head centre is ~0.12 m below its top).
+DRONE_RADIUS_M = 0.08
+PERSON_RADIUS_M = 0.2
+HEAD_TOP_M = 0.12
 #: The paper's follow distance: 1.3 m in front of the subject (REFERENCE §5).
 FOLLOW_DISTANCE_M = 1.3
 IDENTITY_Q = (1.0, 0.0, 0.0, 0.0)
@@ -159,6 +165,7 @@ class World:
             self.pwm = (hover, hover, hover, hover)
             self.airframe.settle_motors(self.pwm)
         self.crashed = False
+        self._motors_cut = False
         #: Extra consumers of every sensor sample: ``tap(kind, sample)`` with kind "imu",
         #: "flow" or "range" (e.g. estimators riding along on a flight for evaluation).
         self.taps: list[Callable[[str, object], None]] = []
@@ -249,6 +256,9 @@ class World:
 
     def _stm32(self, t_ns: int) -> None:
         self.wire.advance_to(t_ns)
+        if self._motors_cut:
+            self.pwm = (0, 0, 0, 0)
+            return
         bridge = self.bridge
         if bridge is not None:
             for data in bridge.due_writes(t_ns):
@@ -312,9 +322,33 @@ class World:
                                                        "capture_time_ns": t_ns})
 
     def _crash_check(self, t_ns: int) -> None:
-        if not self.crashed and tilt(self.truth().quaternion) > CRASH_TILT_RAD:
+        if self.crashed:
+            return
+        truth = self.truth()
+        if tilt(truth.quaternion) > CRASH_TILT_RAD:
             self.crashed = True
             self._event(t_ns, schemas.LogLevel.ERROR, "world: the drone tipped over")
+            return
+        obstacle = self._collision(truth.position, t_ns)
+        if obstacle is not None:
+            # An impact stops the propellers: the world cuts the motors for good.
+            self.crashed = self._motors_cut = True
+            self._event(t_ns, schemas.LogLevel.ERROR, f"world: the drone hit {obstacle}")
+
+    def _collision(self, position: Vec3, t_ns: int) -> str | None:
+        """What the drone (a sphere of DRONE_RADIUS_M) touches: the room's walls or ceiling,
+        or the person (a vertical cylinder of PERSON_RADIUS_M up to the top of the head)."""
+        x, y, z = position
+        room, r = self.scenario.room, DRONE_RADIUS_M
+        if z + r > room.height_m:
+            return "the ceiling"
+        if not (room.origin_x_m + r < x < room.origin_x_m + room.size_x_m - r
+                and room.origin_y_m + r < y < room.origin_y_m + room.size_y_m - r):
+            return "a wall"
+        (hx, hy, hz), _ = head_pose(self.subject, self.behaviour.at(self.t_rel_s(t_ns)))
+        if math.hypot(x - hx, y - hy) < PERSON_RADIUS_M + r and z - r < hz + HEAD_TOP_M:
+            return "the person"
+        return None
 
     def _log_link(self, t_ns: int) -> None:
         write_raw(self.log, t_ns, "stm32_to_gap8", self.gap8_rx)
