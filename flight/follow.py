@@ -7,7 +7,7 @@ estimates — then filtered per axis (x, y, z, phi) by a constant-velocity Kalma
 At 100 Hz the follower turns the filtered subject into a setpoint:
 
 * target: ``distance_m`` (1.3 m) in front of the subject's head along its facing direction,
-  at eye level (the head's height);
+  at eye level (the head's height, kept within the 0.3-2.0 m flight envelope);
 * velocity: v = (target − drone) / ``approach_time_s`` + the subject's velocity, the
   horizontal part ≤ 1.2 m/s, the vertical ≤ 0.8 m/s;
 * yaw rate: towards the subject with a 0.5 s time constant, ≤ 2 rad/s.
@@ -57,44 +57,90 @@ class FollowConfig:
     camera_offset_m: Vec3 = (0.03, 0.0, 0.01)
     #: How much estimator history is kept for capture-time lookups (s).
     history_s: float = 1.0
+    #: Flight envelope of the target height (m, world): a bad prediction must not send
+    #: the drone into the floor or the ceiling. The paper's subjects' eye level lies well
+    #: inside it (kneeling ~0.8 m to standing ~1.8 m).
+    min_height_m: float = 0.3
+    max_height_m: float = 2.0
 
 
 class _ConstantVelocity:
-    """One axis: state [position, velocity], filterpy's KalmanFilter."""
+    """One axis: state [position (m or rad), velocity (per s)] in filterpy's
+    ``KalmanFilter`` (``kf.x``, ``kf.P``; ``kf.H``, ``kf.R`` describe the measurement).
+
+    Predict and update are filterpy's ``KalmanFilter.predict`` and ``update`` (Joseph form)
+    specialised to this model — F = [[1, dt], [0, 1]], H = [1, 0], scalar R — and written
+    out in floats: filterpy's generic numpy algebra on 2×2 matrices cost ~40 µs per pose
+    and axis, the scalar form a few µs. ``tests/test_follow.py`` checks both give the same
+    posterior.
+    """
 
     def __init__(self, measurement_var: float, process_var: float, angle: bool) -> None:
         self.kf = KalmanFilter(dim_x=2, dim_z=1)
         self.kf.H = np.array([[1.0, 0.0]])
         self.kf.R = np.array([[measurement_var]])
         self.kf.P = np.diag([measurement_var, 1.0])
+        self.measurement_var = measurement_var
         self.process_var = process_var
         self.angle = angle
         self.t_ns: int | None = None
 
     def predict_to(self, t_ns: int) -> None:
+        """Advance the filter to ``t_ns`` (no change if it is not later)."""
         dt = (t_ns - self.t_ns) / 1e9
         if dt > 0:
-            self.kf.F = np.array([[1.0, dt], [0.0, 1.0]])
-            # filterpy's Q_discrete_white_noise(dim=2, dt, var) (piecewise white
-            # acceleration), written out: its block_diag call alone costs ~90 µs.
-            q = self.process_var
-            self.kf.Q = np.array([[q * dt**4 / 4, q * dt**3 / 2], [q * dt**3 / 2, q * dt**2]])
-            self.kf.predict()
+            kf = self.kf
+            (x0,), (x1,) = kf.x.tolist()
+            (p00, p01), (p10, p11) = kf.P.tolist()
+            x0, x1, p00, p01, p10, p11 = self._predicted(dt, x0, x1, p00, p01, p10, p11)
+            kf.x = np.array([[x0], [x1]])
+            kf.P = np.array([[p00, p01], [p10, p11]])
         self.t_ns = max(self.t_ns, t_ns)
 
+    def _predicted(self, dt: float, x0: float, x1: float, p00: float, p01: float, p10: float,
+                   p11: float) -> tuple[float, float, float, float, float, float]:
+        """x ← F x, P ← F P Fᵀ + Q with Q filterpy's ``Q_discrete_white_noise(dim=2, dt,
+        var)`` (piecewise white acceleration): q·[[dt⁴/4, dt³/2], [dt³/2, dt²]]."""
+        q = self.process_var
+        dt2 = dt * dt
+        q01 = q * dt2 * dt / 2
+        f01 = p01 + dt * p11  # row 0 of F P
+        return (x0 + dt * x1, x1,
+                p00 + dt * p10 + dt * f01 + q * dt2 * dt2 / 4, f01 + q01,
+                p10 + dt * p11 + q01, p11 + q * dt2)
+
     def update(self, t_ns: int, value: float) -> None:
+        """Predict to ``t_ns`` and take the measurement ``value`` of the position."""
+        kf = self.kf
         if self.t_ns is None:
-            self.kf.x = np.array([[value], [0.0]])
+            kf.x = np.array([[value], [0.0]])
             self.t_ns = t_ns
             return
-        self.predict_to(t_ns)
+        (x0,), (x1,) = kf.x.tolist()
+        (p00, p01), (p10, p11) = kf.P.tolist()
+        dt = (t_ns - self.t_ns) / 1e9
+        if dt > 0:
+            x0, x1, p00, p01, p10, p11 = self._predicted(dt, x0, x1, p00, p01, p10, p11)
+            self.t_ns = t_ns
         if self.angle:  # measure next to the estimate so the innovation is wrapped
-            value = float(self.kf.x[0, 0]) + math.remainder(value - float(self.kf.x[0, 0]), math.tau)
-        self.kf.update(np.array([[value]]))
+            value = x0 + math.remainder(value - x0, math.tau)
+        # Joseph form with H = [1, 0]: K = P Hᵀ / S, P ← (I − K H) P (I − K H)ᵀ + K R Kᵀ.
+        r = self.measurement_var
+        k0 = p00 / (p00 + r)
+        k1 = p10 / (p00 + r)
+        residual = value - x0
+        x0 += k0 * residual
+        x1 += k1 * residual
+        keep = 1.0 - k0
+        a00, a01 = keep * p00, keep * p01          # (I − K H) P
+        a10, a11 = p10 - k1 * p00, p11 - k1 * p01
+        kf.x = np.array([[x0], [x1]])
+        kf.P = np.array([[a00 * keep + r * k0 * k0, a01 - a00 * k1 + r * k0 * k1],
+                         [a10 * keep + r * k1 * k0, a11 - a10 * k1 + r * k1 * k1]])
 
     def value_at(self, t_ns: int) -> tuple[float, float]:
         """(position, velocity) extrapolated to ``t_ns`` without changing the filter."""
-        p, v = float(self.kf.x[0, 0]), float(self.kf.x[1, 0])
+        (p,), (v,) = self.kf.x.tolist()
         return p + v * (t_ns - self.t_ns) / 1e9, v
 
 
@@ -155,7 +201,8 @@ class Follower:
             return None
         cfg = self.config
         (hx, hy, hz), facing, (svx, svy, svz) = subject
-        target = (hx + cfg.distance_m * math.cos(facing), hy + cfg.distance_m * math.sin(facing), hz)
+        target = (hx + cfg.distance_m * math.cos(facing), hy + cfg.distance_m * math.sin(facing),
+                  min(cfg.max_height_m, max(cfg.min_height_m, hz)))
         self.target = target
         x, y, z = state.position
         vx = (target[0] - x) / cfg.approach_time_s + svx

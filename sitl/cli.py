@@ -8,7 +8,7 @@
                   [--flights 5] [--duration SEC] [--int8] [--workers N]
                   [--executor local|ray] [--address RAY_ADDRESS] [--json] --out DIR
     sitl scenarios [--json]
-    sitl bench [--duration SEC] [--repeats N] [--json]
+    sitl bench [--duration SEC] [--repeats N] [--closed-loop] [--json]
 
 Exit status: 0 success, 1 the flight crashed (campaign: a flight crashed or failed), 2 bad
 input (one-line error), 130 Ctrl-C (the log is closed and kept; a campaign resumes when
@@ -187,6 +187,12 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
+    if args.closed_loop:
+        from sitl.closed_loop_bench import format_closed_loop, run_closed_loop_bench
+
+        result = run_closed_loop_bench(repeats=args.repeats)
+        print(json.dumps(result) if args.json else format_closed_loop(result))
+        return 0
     from sitl.bench import format_table, run_bench
 
     result = run_bench(duration_s=args.duration, repeats=args.repeats)
@@ -264,6 +270,9 @@ def build_parser() -> argparse.ArgumentParser:
                                    "no perception) beside a bare JSBSim loop, in one run.")
     p.add_argument("--duration", type=float, default=10.0, metavar="SEC")
     p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--closed-loop", action="store_true",
+                   help="instead: the kneel flight with the CNN node in the loop (loop "
+                        "real-time factor and the whole `sitl run` command's wall time)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench)
     return parser

@@ -62,6 +62,16 @@ def test_setpoint_approaches_to_1_3_m_in_front_with_limited_speed_and_yaw_rate()
     assert sp.velocity == pytest.approx((0.1, 0.0, 0.05))  # Δp / 1 s, uncapped
 
 
+@pytest.mark.parametrize("head_z, target_z", [(3.5, 2.0), (0.1, 0.3), (1.2, 1.2)])
+def test_target_height_stays_in_the_flight_envelope(head_z, target_z):
+    follower = Follower(FollowConfig(camera_offset_m=(0.0, 0.0, 0.0)))
+    here = state(0, position=(0.0, 0.0, 0.5))
+    follower.remember(here)
+    follower.subject_pose(SubjectPose(0, 4.0, 0.0, head_z - 0.5, 0.0))
+    follower.setpoint(0, here)
+    assert follower.target == pytest.approx((4.0 - 1.3, 0.0, target_z), abs=1e-9)
+
+
 def test_constant_velocity_filter_tracks_a_walking_subject():
     follower = Follower(FollowConfig(camera_offset_m=(0.0, 0.0, 0.0)))
     follower.remember(state(0, position=(0.0, 0.0, 0.5)))
@@ -118,12 +128,47 @@ def test_a_diverged_estimator_lands():
     assert any("estimator diverged" in e.message for e in commander.drain_events())
 
 
-def test_process_noise_is_filterpys_piecewise_white_noise():
+def test_axis_filter_is_filterpys_predict_and_update():
+    """The hand-written constant-velocity filter against filterpy's own KalmanFilter, fed
+    the same random measurements at random intervals (some out of order, which only
+    update): the same posterior, to 1e-12."""
     import numpy as np
     from filterpy.common import Q_discrete_white_noise
+    from filterpy.kalman import KalmanFilter
 
     from flight.follow import _ConstantVelocity
-    axis = _ConstantVelocity(0.012, 16.0, angle=False)
-    axis.update(0, 1.0)
-    axis.predict_to(21 * MS)
-    assert np.allclose(axis.kf.Q, Q_discrete_white_noise(dim=2, dt=0.021, var=16.0))
+
+    rng = np.random.default_rng(7)
+    for angle in (False, True):
+        r, q = 0.012 + rng.random(), 16.0 * rng.random()
+        axis = _ConstantVelocity(r, q, angle=angle)
+        ref = KalmanFilter(dim_x=2, dim_z=1)
+        ref.H, ref.R, ref.P = np.array([[1.0, 0.0]]), np.array([[r]]), np.diag([r, 1.0])
+        t_ns = 0
+        ref_t = 0
+        for i in range(200):
+            value = rng.normal(0.0, 3.0 if angle else 1.0)
+            if i == 0:
+                ref.x = np.array([[value], [0.0]])
+            else:
+                dt = (t_ns - ref_t) / 1e9
+                if dt > 0:
+                    ref.F = np.array([[1.0, dt], [0.0, 1.0]])
+                    ref.Q = Q_discrete_white_noise(dim=2, dt=dt, var=q)
+                    ref.predict()
+                    ref_t = t_ns
+                z = value
+                if angle:
+                    z = ref.x[0, 0] + math.remainder(value - ref.x[0, 0], math.tau)
+                ref.update(np.array([[z]]))
+            axis.update(t_ns, value)
+            np.testing.assert_allclose(axis.kf.x, ref.x, rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(axis.kf.P, ref.P, rtol=1e-12, atol=1e-15)
+            t_ns += int(rng.integers(-5, 40)) * MS  # now and then an older capture time
+        # Prediction alone (no measurement) as filterpy's predict.
+        axis.predict_to(t_ns + 21 * MS)
+        ref.F = np.array([[1.0, 0.021 + (t_ns - ref_t) / 1e9], [0.0, 1.0]])
+        ref.Q = Q_discrete_white_noise(dim=2, dt=ref.F[0, 1], var=q)
+        ref.predict()
+        np.testing.assert_allclose(axis.kf.P, ref.P, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(axis.kf.x, ref.x, rtol=1e-12, atol=1e-12)
