@@ -127,9 +127,9 @@ class FlightApp:
         p, q, r = state.body_rates
         vx, vy, vz = state.velocity
         c, s = math.cos(yaw), math.sin(yaw)
-        self.link.send(self.link.mav.statefly_state_encode(
-            state.t_ns // 1000, roll, pitch, yaw, p, q, r,
-            c * vx + s * vy, -s * vx + c * vy, vz))  # velocity in the yaw-aligned body frame
+        self.link.send_values(
+            mavlink.MAVLink_statefly_state_message, state.t_ns // 1000, roll, pitch, yaw, p, q, r,
+            c * vx + s * vy, -s * vx + c * vy, vz)  # velocity in the yaw-aligned body frame
 
     def drain_events(self) -> list[Event]:
         return self.commander.drain_events()

@@ -5,7 +5,13 @@ initial heading), ``body`` x forward, y left, z up; Euler angles ZYX, REP-103: p
 roll puts the right side down, positive pitch puts the nose down, positive yaw turns
 counter-clockwise seen from above. Times are integer ns of the STM32's clock.
 
-``flight/`` never imports ``sitl/``: the world converts its sensor samples into these.
+``flight/`` never imports ``sitl/``; the world's sensor models emit the readings below
+themselves.
+
+The messages are values: nothing changes one after it is built. They are not *frozen*
+dataclasses all the same, because a frozen dataclass sets each field through
+``object.__setattr__`` and so costs ~5x as much to build (1.0 µs against 0.2 µs for a
+StateEstimate here), and the stabilizer loop builds ~3000 of them per simulated second.
 """
 
 from __future__ import annotations
@@ -16,7 +22,7 @@ Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]  # (w, x, y, z), rotates body vectors into world
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class ImuReading:
     """One raw BMI088 sample as the STM32 reads it (no low-pass yet)."""
 
@@ -25,7 +31,7 @@ class ImuReading:
     accel: Vec3  # m/s², body: specific force, +9.81 on z at rest
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class FlowReading:
     """PMW3901 motion counts over ``dt_s``, as the flow-deck driver hands them on:
     raw counts, 10 per model pixel (the firmware scales by FLOW_RESOLUTION = 0.1).
@@ -37,7 +43,7 @@ class FlowReading:
     dt_s: float
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class RangeReading:
     """VL53L1x distance along the (tilted) downward sensor axis."""
 
@@ -45,7 +51,7 @@ class RangeReading:
     distance_m: float
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class StateEstimate:
     """The estimator's output."""
 
@@ -60,7 +66,7 @@ class StateEstimate:
     attitude_var: Vec3    # rad², roll/pitch/yaw error
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Setpoint:
     """What the commander asks of the controller.
 
@@ -78,7 +84,7 @@ class Setpoint:
     armed: bool = True
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Control:
     """The controller's output in the mixer's raw units (the firmware's control_t):
     ``thrust`` 0..65535 PWM-equivalent, ``roll``/``pitch``/``yaw`` differential PWM that
@@ -91,6 +97,6 @@ class Control:
     yaw: float
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class MotorCommand:
     pwm: tuple[int, int, int, int]  # M1..M4, 0..65535

@@ -38,15 +38,21 @@ def mix(control: Control, idle_thrust: int = IDLE_THRUST) -> MotorCommand:
     thrust = int(control.thrust)
     if thrust <= 0:
         return _OFF
-    r = int(_int16(control.roll) / 2)    # int16_t r = control->roll / 2.0f
-    p = int(_int16(control.pitch) / 2)
-    y = _int16(control.yaw)
+    # Written for the 500 Hz loop (builtins like max() cost more than the arithmetic):
+    # the int16 saturation checked once for all three, the halving in integers.
+    roll, pitch, y = int(control.roll), int(control.pitch), int(control.yaw)
+    if not (-_INT16_MAX <= roll <= _INT16_MAX and -_INT16_MAX <= pitch <= _INT16_MAX
+            and -_INT16_MAX <= y <= _INT16_MAX):
+        roll, pitch, y = _int16(roll), _int16(pitch), _int16(y)
+    # int16_t r = control->roll / 2.0f: halved, truncated toward zero.
+    r = roll >> 1 if roll >= 0 else -(-roll >> 1)
+    p = pitch >> 1 if pitch >= 0 else -(-pitch >> 1)
     m1 = thrust - r + p + y
     m2 = thrust - r - p - y
     m3 = thrust + r - p + y
     m4 = thrust + r + p - y
-    excess = max(m1, m2, m3, m4) - PWM_MAX
-    if excess > 0:
+    if m1 > PWM_MAX or m2 > PWM_MAX or m3 > PWM_MAX or m4 > PWM_MAX:
+        excess = max(m1, m2, m3, m4) - PWM_MAX
         m1 -= excess
         m2 -= excess
         m3 -= excess

@@ -51,6 +51,13 @@ class Endpoint:
         self.transport.write(frame)
         return frame
 
+    def send_values(self, cls: type, *values: object) -> bytes:
+        """``send(cls(*values))`` without building the message object (for messages sent
+        at controller rates, ``link.encoder.Encoder.encode_values``)."""
+        frame = self._encoder.encode_values(cls, values)
+        self.transport.write(frame)
+        return frame
+
     def send_heartbeat(self) -> bytes:
         return self.send(self.mav.heartbeat_encode(
             mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,

@@ -201,6 +201,16 @@ class _Direction:
             out.append((self._arrival_ns(chunk.start_units, positions), chunk.data))
         return out
 
+    def read_chunks(self, now_ns: int) -> list[tuple[int, bytes]]:
+        out = []
+        baud = self._baud
+        for chunk, count in self._pop_arrived(now_ns):
+            # _arrival_ns of the chunk's last byte, in Python ints: no arrays for one value.
+            whole_ns, rest_units = divmod(chunk.start_units, baud)
+            done_units = rest_units + (chunk.position(count - 1) + 1) * self._byte_units
+            out.append((whole_ns + -(-done_units // baud) + self._latency_ns, chunk.data))
+        return out
+
     def next_arrival_ns(self) -> int | None:
         if not self._in_flight:
             return None
@@ -232,6 +242,11 @@ class WireEnd:
     def read_timed(self) -> list[tuple[np.ndarray, bytes]]:
         """Like :meth:`read`, with each byte's arrival time (ns) — for raw-link logs."""
         return self._rx.read_timed(self._wire.now_ns)
+
+    def read_chunks(self) -> list[tuple[int, bytes]]:
+        """Like :meth:`read_timed`, with only the arrival time (ns) of each chunk's last
+        byte: what ``/link/raw`` logs, without an array of times per byte."""
+        return self._rx.read_chunks(self._wire.now_ns)
 
     def next_arrival_ns(self) -> int | None:
         """Arrival time of the next byte in flight towards this end, if any."""

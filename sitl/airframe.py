@@ -260,12 +260,22 @@ class Airframe:
 
     def step(self, pwm: Sequence[int]) -> None:
         """One physics step of dt with PWM M1..M4 (0..65535) held over the step."""
-        thrust, applied, lbf = self._motor_step(pwm), self._applied, units.LBF_PER_N
-        for i in range(4):
-            f = thrust[i]
-            if f != applied[i]:  # settled motors cost no property traffic
-                applied[i] = f
-                self._set_rotor[i](f * lbf)
+        f1, f2, f3, f4 = self._motor_step(pwm)
+        applied, lbf = self._applied, units.LBF_PER_N
+        set1, set2, set3, set4 = self._set_rotor
+        # Settled motors cost no property traffic. (Unrolled: this runs at 1 kHz.)
+        if f1 != applied[0]:
+            applied[0] = f1
+            set1(f1 * lbf)
+        if f2 != applied[1]:
+            applied[1] = f2
+            set2(f2 * lbf)
+        if f3 != applied[2]:
+            applied[2] = f3
+            set3(f3 * lbf)
+        if f4 != applied[3]:
+            applied[3] = f4
+            set4(f4 * lbf)
         self._run()
         self._steps += 1
 
@@ -280,21 +290,18 @@ class Airframe:
     def truth(self) -> DroneTruth:
         """Full ground truth at ``t_ns``; see ``sitl.truth.DroneTruth`` for frames."""
         r, ft, k = self._radius_m, units.M_PER_FT, self._sf_scale
+        # The frame conversions of sitl.units, inlined (sign flips: NED and FRD to z up):
+        # ned_to_world for position and velocity, euler_ned_to_world, frd_to_flu.
         # Latitude/longitude are exactly 0 at the world origin, so these arcs keep full
         # double precision; the tangent-plane error at 10 m is ~10 µm.
-        position = units.ned_to_world((self._lat() * r, self._lon() * r, -self._h() * ft))
-        velocity = units.ned_to_world((self._vn() * ft, self._ve() * ft, self._vd() * ft))
-        roll, pitch, yaw = units.euler_ned_to_world(self._phi(), self._theta(), self._psi())
-        yaw = math.remainder(yaw, math.tau)  # JSBSim's psi is 0..2π; report -π..π
+        position = (self._lat() * r, -(self._lon() * r), self._h() * ft)
+        velocity = (self._vn() * ft, -(self._ve() * ft), -(self._vd() * ft))
+        roll, pitch = self._phi(), -self._theta()
+        yaw = math.remainder(-self._psi(), math.tau)  # JSBSim's psi is 0..2π; report -π..π
+        w0, w1, w2, w3 = self._wow
         return DroneTruth(
-            t_ns=self._steps * self._dt_ns,
-            position=position,
-            velocity=velocity,
-            quaternion=quat_from_euler(roll, pitch, yaw),
-            euler=(roll, pitch, yaw),
-            body_rates=units.frd_to_flu((self._p(), self._q(), self._r())),
-            specific_force=units.frd_to_flu((self._fx() * k, self._fy() * k, self._fz() * k)),
-            motor_thrust=self._motors.thrust,
-            on_ground=any(w() != 0.0 for w in self._wow),
-        )
+            self._steps * self._dt_ns, position, velocity, quat_from_euler(roll, pitch, yaw),
+            (roll, pitch, yaw), (self._p(), -self._q(), -self._r()),
+            (self._fx() * k, -(self._fy() * k), -(self._fz() * k)), self._motors.thrust,
+            w0() != 0.0 or w1() != 0.0 or w2() != 0.0 or w3() != 0.0)
 

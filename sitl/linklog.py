@@ -8,21 +8,23 @@ from sitl.flightlog import FlightLogWriter
 
 
 class TappedEnd:
-    """A wire end whose received bytes are also kept, with arrival times, for the log."""
+    """A wire end whose received bytes are also kept for the log: each delivery chunk with
+    the arrival time (ns) of its last byte."""
 
     def __init__(self, end: WireEnd) -> None:
         self._end = end
-        self.chunks: list[tuple[list[int], bytes]] = []
+        self.chunks: list[tuple[int, bytes]] = []
 
     def write(self, data: bytes) -> None:
         self._end.write(data)
 
     def read(self, timeout_s: float = 0.0) -> bytes:
-        pieces = self._end.read_timed()
+        pieces = self._end.read_chunks()
         if not pieces:
             return b""
-        for times, data in pieces:
-            self.chunks.append((times.tolist(), data))
+        self.chunks += pieces
+        if len(pieces) == 1:
+            return pieces[0][1]
         return b"".join(data for _, data in pieces)
 
     def close(self) -> None:
@@ -37,7 +39,7 @@ def write_raw(log: FlightLogWriter, t_ns: int, direction: str, tap: TappedEnd) -
     log.write("/link/raw", t_ns, {
         "direction": direction, "data": b"".join(d for _, d in tap.chunks),
         "chunk_sizes": [len(d) for _, d in tap.chunks],
-        "arrival_ns": [times[-1] for times, _ in tap.chunks]})
+        "arrival_ns": [arrival for arrival, _ in tap.chunks]})
     tap.chunks.clear()
 
 

@@ -9,10 +9,10 @@ tapped (bytes and arrival times) for the ``/link/raw`` log (:mod:`sitl.linklog`)
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 from flight.app import FlightApp, FlightConfig
 from flight.commander import MissionPlan
-from flight.messages import FlowReading, ImuReading, RangeReading
 from link.dialect import statefly as mavlink
 from link.endpoint import Endpoint
 from link.ids import STM32_COMPONENT, SYSTEM_ID
@@ -47,15 +47,19 @@ class Stm32:
                                  clock=now, unix_time_ns=lambda: SIM_EPOCH_UNIX_NS + wire.now_ns)
         self.app = FlightApp(mission_plan(scenario), FlightConfig(estimator=scenario.flight.estimator),
                              link=self.endpoint)
+        #: Called with each subject pose the STM32 received, ``(capture_ns, x, y, z, phi)``
+        #: (the world scores them against the truth at capture).
+        self.on_pose: Callable[[int, float, float, float, float], None] | None = None
 
+    # The sensor samples are flight.messages readings already (sitl.sensors): no copies.
     def imu(self, sample: ImuSample) -> None:
-        self.app.imu(ImuReading(sample.t_ns, sample.gyro, sample.accel))
+        self.app.imu(sample)
 
     def flow(self, sample: FlowSample) -> None:
-        self.app.flow(FlowReading(sample.t_ns, sample.dpixel_x, sample.dpixel_y, sample.dt_s))
+        self.app.flow(sample)
 
     def range(self, sample: RangeSample) -> None:
-        self.app.range(RangeReading(sample.t_ns, sample.distance_m))
+        self.app.range(sample)
 
     def tick(self, t_ns: int) -> tuple[int, int, int, int]:
         return self.app.tick(t_ns).pwm
@@ -88,6 +92,8 @@ class Stm32:
             log.write("/events", t_ns, schemas.log_line(
                 event.t_ns, _LEVELS[event.level], event.message, "stm32"))
         for f in app.drain_poses():
+            if self.on_pose is not None and f["valid"]:
+                self.on_pose(f["capture_time_usec"] * 1000, f["x"], f["y"], f["z"], f["phi"])
             pitch = f["pitch_input"]
             log.write("/perception/prediction", t_ns, {
                 "x": f["x"], "y": f["y"], "z": f["z"], "phi": f["phi"],

@@ -45,6 +45,24 @@ def test_round_trip_every_message_at_its_limits(cls, which):
     assert frame.message.get_msgbuf() == raw
 
 
+@pytest.mark.parametrize("signed", [False, True])
+def test_encode_values_gives_the_frames_of_pymavlinks_pack(signed):
+    """The fast path against pymavlink's own pack, for every message at random values,
+    all-zero payloads and the limits, across a sequence-number wrap: the same bytes."""
+    key = SigningKey(bytes(range(32)), link_id=3) if signed else None
+    fast, reference = Encoder(1, 191, key, GOLDEN_CLOCK), Encoder(1, 191, key, GOLDEN_CLOCK)
+    rng = np.random.default_rng(9)
+    for i in range(600):
+        cls = MESSAGE_CLASSES[i % len(MESSAGE_CLASSES)]
+        kind = i // len(MESSAGE_CLASSES) % 5
+        fields = (field_limits(cls, "min") if kind == 0 else field_limits(cls, "max")
+                  if kind == 1 else {n: 0 for n in cls.fieldnames} if kind == 2
+                  else random_fields(cls, rng))
+        values = tuple(fields[name] for name in cls.fieldnames)
+        assert fast.encode_values(cls, values) == reference.encode(build(reference, cls, fields))
+    assert fast.mav.seq == 600 % 256
+
+
 def _frame_parts(raw: bytes):
     return {"stx": raw[0], "len": raw[1], "incompat": raw[2], "compat": raw[3], "seq": raw[4],
             "sysid": raw[5], "compid": raw[6], "msgid": int.from_bytes(raw[7:10], "little")}

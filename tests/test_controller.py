@@ -64,6 +64,35 @@ def test_mixer_saturates_attitude_commands_to_int16():
     assert mix(Control(40000, 0, 0, 50000)).pwm == mix(Control(40000, 0, 0, 32767)).pwm
 
 
+def _firmware_mix(control: Control, idle: int) -> tuple[int, int, int, int]:
+    """powerDistributionLegacy + powerDistributionCap transcribed literally: C casts
+    (math.trunc) and the int16 saturation of controller_pid.c, then the cap."""
+    def int16(v: float) -> int:
+        return max(-32767, min(32767, math.trunc(v)))
+
+    thrust = math.trunc(control.thrust)
+    if thrust <= 0:
+        return (0, 0, 0, 0)
+    r, p, y = math.trunc(int16(control.roll) / 2.0), math.trunc(int16(control.pitch) / 2.0), \
+        int16(control.yaw)
+    motors = [thrust - r + p + y, thrust - r - p - y, thrust + r - p + y, thrust + r + p - y]
+    excess = max(motors) - 65535
+    if excess > 0:
+        motors = [m - excess for m in motors]
+    return tuple(max(m, idle) for m in motors)
+
+
+def test_mixer_is_the_firmware_formula_on_random_commands():
+    import numpy as np
+    rng = np.random.default_rng(4)
+    for _ in range(3000):
+        thrust = float(rng.uniform(-1000.0, 80000.0))
+        roll, pitch, yaw = rng.uniform(-60000.0, 60000.0, size=3) * rng.choice([1e-3, 1.0], 3)
+        control = Control(thrust, float(roll), float(pitch), float(yaw))
+        idle = int(rng.choice([0, 2000]))
+        assert mix(control, idle).pwm == _firmware_mix(control, idle), control
+
+
 def test_mixer_zero_thrust_stops_the_motors():
     assert mix(Control(0, 3000, -2000, 1000), idle_thrust=2000).pwm == (0, 0, 0, 0)
 

@@ -344,6 +344,78 @@ def test_ekf_resets_itself_when_out_of_bounds():
     assert ekf.estimate().position == (0.0, 0.0, 0.0)
 
 
+def _bounded(p: np.ndarray) -> np.ndarray:
+    """kalman_core.c's covariance bounds, written independently: symmetrise, every entry
+    at most MAX_COVARIANCE (NaN included), the diagonal at least MIN_COVARIANCE."""
+    p = 0.5 * (p + p.T)
+    p = np.where(np.isnan(p) | (p > 100.0), 100.0, p)
+    np.fill_diagonal(p, np.maximum(np.diagonal(p), 1e-6))
+    return p
+
+
+def _random_covariance(rng: np.random.Generator) -> np.ndarray:
+    """A symmetric positive-definite 9×9 matrix well inside the EKF's covariance bounds."""
+    a = rng.normal(size=(9, 9)) * rng.uniform(0.01, 1.0, size=9)
+    return a @ a.T + 1e-3 * np.eye(9)
+
+
+def test_ekf_scalar_update_is_filterpys_joseph_update():
+    """The hand-specialised update against filterpy's own KalmanFilter.update (the Joseph
+    form) on random states, covariances, noises and sparse Jacobian rows (one or two
+    entries, as the ToF and flow rows): the same posterior x and P (then bounded as the
+    firmware does) to 1e-12 of their scale — entries that the update nearly cancels carry
+    the rounding of the larger terms either way — and P exactly symmetric."""
+    from filterpy.kalman import KalmanFilter
+
+    rng = np.random.default_rng(11)
+    ekf = KalmanEstimator()
+    for _ in range(200):
+        p, x = _random_covariance(rng), rng.normal(size=(9, 1))
+        h = np.zeros(9)
+        columns = rng.choice(9, size=int(rng.integers(1, 3)), replace=False)
+        h[columns] = rng.normal(size=columns.size) * 10.0
+        innovation, std = float(rng.normal()), float(10.0 ** rng.uniform(-4.0, 0.0))
+        ekf._kf.P, ekf._kf.x = p.copy(), x.copy()
+        ekf._scalar_update(h, innovation, std)
+        ref = KalmanFilter(dim_x=9, dim_z=1)
+        ref.P, ref.x = p.copy(), x.copy()
+        ref.update(innovation + (h @ x).item(), R=std * std, H=h[None, :])
+        assert np.abs(ekf._kf.x - ref.x).max() <= 1e-12 * np.abs(ref.x).max()
+        assert np.abs(ekf._kf.P - _bounded(ref.P)).max() <= 1e-12 * np.abs(p).max()
+        assert np.array_equal(ekf._kf.P, ekf._kf.P.T)
+
+
+def test_ekf_covariance_bounds_clamp_entries_and_the_diagonal():
+    """kalman_core.c's bounds: symmetric, every entry ≤ MAX_COVARIANCE (NaN too), the
+    diagonal ≥ MIN_COVARIANCE, everything else untouched."""
+    config = KalmanConfig()
+    ekf = KalmanEstimator(config)
+    rng = np.random.default_rng(2)
+    p = rng.normal(size=(9, 9)) * 50.0
+    p[2, 5] = math.nan
+    np.fill_diagonal(p, [1e-9, 150.0, -3.0, 0.5, 1e-7, 2.0, 1e-6, 99.0, math.nan])
+    ekf._kf.P = p.copy()
+    ekf._bound_covariance()
+    assert np.array_equal(ekf._kf.P, _bounded(p))
+
+
+def test_ekf_estimate_variances_are_those_of_the_covariance():
+    """The world-velocity variance is diag(R Σ Rᵀ) of the body-velocity block Σ."""
+    ekf = KalmanEstimator()
+    rng = np.random.default_rng(5)
+    p = _random_covariance(rng)
+    ekf._kf.P = p
+    ekf._q = tuple(quat_from_euler(0.3, -0.2, 1.1))
+    ekf._r = tuple(tuple(row) for row in quat_to_matrix(ekf._q))
+    ekf._changed(0)
+    state = ekf.estimate()
+    r = np.array(quat_to_matrix(ekf._q))
+    np.testing.assert_allclose(state.velocity_var, np.diagonal(r @ p[3:6, 3:6] @ r.T),
+                               rtol=1e-13)
+    assert state.position_var == tuple(np.diagonal(p)[:3])
+    assert state.attitude_var == tuple(np.diagonal(p)[6:])
+
+
 def test_ekf_gates_flow_outliers_and_far_tof():
     ekf = KalmanEstimator()
     run = synthetic_flight(still(0.5), lambda t: (0.0, 0.0, 0.0), 2.0, [ekf], flying=True)

@@ -209,6 +209,49 @@ def test_round_trip_of_every_topic_with_its_schema(tmp_path):
     assert list(read_messages(path, "/events")) == [m for m in written if m[0] == "/events"]
 
 
+@pytest.mark.parametrize("chunk_size", [1 << 20, 3000])
+def test_the_file_is_byte_for_byte_what_the_mcap_writer_writes(tmp_path, chunk_size,
+                                                                monkeypatch):
+    """The writer's own Message and Message Index records, and its file layout, against
+    the mcap library's Writer fed the same records (schemas and channels registered on
+    first use, a flush at each flush point, as FlightLogWriter does) and compressing at
+    the same zstd level."""
+    import mcap.writer
+    import zstandard
+    from mcap.writer import Writer
+
+    from sitl.flightlog import ZSTD_LEVEL
+
+    level = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
+    monkeypatch.setattr(mcap.writer.zstandard, "compress", level.compress)
+    ours = tmp_path / "ours.mcap"
+    written = write_samples(ours, 1.2, chunk_size=chunk_size)
+    record = read_metadata(ours)
+    stock = tmp_path / "stock.mcap"
+    with open(ours, "rb") as f:
+        library = make_reader(f).get_header().library
+    with open(stock, "wb") as f:
+        writer = Writer(f, chunk_size=chunk_size)
+        writer.start(library=library)
+        writer.add_metadata("statefly", record)
+        schemas_seen: dict[str, int] = {}
+        channels: dict[str, int] = {}
+        next_flush = 0
+        for topic, t_ns, _ in written:
+            if topic not in channels:
+                name = TOPICS[topic]
+                if name not in schemas_seen:
+                    schemas_seen[name] = writer.register_schema(name, "jsonschema",
+                                                                schemas.schema_bytes(name))
+                channels[topic] = writer.register_channel(topic, "json", schemas_seen[name])
+            writer.add_message(channels[topic], t_ns, to_json(SAMPLES[topic]), t_ns)
+            if t_ns >= next_flush:
+                writer.flush()
+                next_flush = t_ns + 500 * MS
+        writer.finish()
+    assert ours.read_bytes() == stock.read_bytes()
+
+
 def test_non_finite_floats_are_logged_as_null(tmp_path):
     path = tmp_path / "nan.mcap"
     with FlightLogWriter(path, META) as log:
@@ -288,11 +331,11 @@ def test_ctrl_c_inside_a_write_leaves_a_recoverable_file(tmp_path, monkeypatch):
     for i in range(700):
         log.write("/sensors/range", i * MS, {"t_ns": i * MS, "distance_m": 1.0})
 
-    def interrupted(message: mcap.records.Message, stream: Any) -> None:
-        stream.start_record(mcap.records.Opcode.MESSAGE)  # half a record in the chunk
+    def interrupted(channel_id: int, log_time_ns: int, data: bytes) -> None:
+        log._mcap._chunk += bytes([mcap.records.Opcode.MESSAGE])  # half a record in the chunk
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(mcap.records.Message, "write", interrupted)
+    monkeypatch.setattr(log, "_add", interrupted)  # what write() adds a message with
     with pytest.raises(KeyboardInterrupt):
         log.write("/sensors/range", 700 * MS, {"t_ns": 700 * MS, "distance_m": 1.0})
     log.close()

@@ -38,7 +38,7 @@ def test_run_hover_writes_the_log(tmp_path):
 def test_run_subject_kneel_defaults_to_the_flights_folder(tmp_path):
     result = sitl("run", "--subject", "kneel", "--duration", "2", cwd=tmp_path)
     assert result.returncode == 0, result.stderr
-    logs = list((tmp_path / "flights").glob("*_kneel_s1.mcap"))
+    logs = list((tmp_path / "flights").glob("*_kneel_stateful_s1.mcap"))
     assert len(logs) == 1 and "x real time" in result.stdout
 
 

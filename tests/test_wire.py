@@ -99,6 +99,22 @@ FAULTS = WireFaults(bit_error_rate=1e-3, byte_drop_prob=1e-3, burst_prob=1e-3,
                     cuts=((50_000_000, 60_000_000),), extra_latency_ns=1000)
 
 
+def test_read_chunks_gives_each_chunks_last_arrival_as_read_timed_does():
+    def reads(method: str):
+        wire = SimWire(115_200, FAULTS, 7)
+        rng = np.random.default_rng(5)
+        out = []
+        for _ in range(300):  # reads between writes: many chunks split part-way
+            wire.a.write(rng.bytes(int(rng.integers(1, 60))))
+            wire.advance_to(wire.now_ns + int(rng.integers(0, 4_000_000)))
+            out += getattr(wire.b, method)()
+        return out
+
+    timed = reads("read_timed")
+    assert len(timed) > 300 and any(len(t) < 2 for t, _ in timed)
+    assert reads("read_chunks") == [(int(t[-1]), d) for t, d in timed]
+
+
 def test_same_seed_same_traffic_same_delivery():
     assert _run(7, FAULTS) == _run(7, FAULTS)
     assert _run(7, FAULTS) != _run(8, FAULTS)

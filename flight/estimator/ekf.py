@@ -69,6 +69,15 @@ _FOLD_MAX_RAD = 10.0
 # State indices (kalman_core.h KC_STATE_*).
 X, Y, Z, PX, PY, PZ, D0, D1, D2 = range(9)
 _DIM = 9
+#: Flat (row-major) indices of the prediction Jacobian F's entries that change: position
+#: rows (R·dt and the attitude coupling), velocity rows (ω× and gravity; their diagonal is
+#: 1), the attitude block. predictDt, kalman_core.c.
+_F_ENTRIES = np.array(
+    [row * _DIM + col for row in (X, Y, Z) for col in range(PX, D2 + 1)]
+    + [PX * _DIM + col for col in (PY, PZ, D1, D2)]
+    + [PY * _DIM + col for col in (PX, PZ, D0, D2)]
+    + [PZ * _DIM + col for col in (PX, PY, D0, D1)]
+    + [row * _DIM + col for row in (D0, D1, D2) for col in (D0, D1, D2)])
 
 
 @dataclass(frozen=True)
@@ -206,21 +215,23 @@ def euler_from_quaternion(q: Quat) -> Vec3:
 class KalmanEstimator(Estimator):
     """The firmware's EKF behind the common estimator interface (see the module docstring).
 
-    ``filterpy.kalman.KalmanFilter`` holds x, P, Q and F and performs the measurement
-    updates (its ``update`` is the Joseph form, with a per-call H and R). What filterpy has
-    no model for is written here: the nonlinear prediction of x and of the quaternion, the
-    measurement Jacobians, the attitude fold and the firmware's covariance bounds.
+    ``filterpy.kalman.KalmanFilter`` holds x, P, Q and F. The measurement updates are its
+    ``update`` (the Joseph form) specialised to the scalar measurements of this filter
+    (:meth:`_scalar_update`; ``tests/test_estimator.py`` checks it against filterpy's own
+    update). What filterpy has no model for is written here: the nonlinear prediction of x
+    and of the quaternion, the measurement Jacobians, the attitude fold and the firmware's
+    covariance bounds.
     """
 
     def __init__(self, config: KalmanConfig = KalmanConfig()) -> None:
         self.config = config
         self._front = ImuFrontEnd(config.imu)
         kf = KalmanFilter(dim_x=_DIM, dim_z=1)
-        # S = HPHᵀ + R is 1×1 in every update here: its inverse is the reciprocal, which
-        # costs a fraction of filterpy's default np.linalg.inv (filterpy makes ``inv``
-        # replaceable for this).
-        kf.inv = np.reciprocal
+        kf.F = np.eye(_DIM)  # predict() fills in its other entries each time
         self._kf = kf
+        self._fold = np.eye(_DIM)  # the fold's A: the identity but for the attitude block
+        self._covariance_floor = np.full((_DIM, _DIM), -np.inf)
+        np.fill_diagonal(self._covariance_floor, config.min_covariance)
         self._flow_k = config.flow_npix / config.flow_theta_pix  # per second of dt
         # kalmanCoreAddProcessNoise for one loop of dt_l = 1/rate; a prediction adds it
         # once per loop it spans (see KalmanConfig.process_noise_rate_hz).
@@ -233,6 +244,7 @@ class KalmanEstimator(Estimator):
         att_rp = (c.meas_noise_gyro_roll_pitch * dt_l + c.proc_noise_att) ** 2
         att_y = (c.meas_noise_gyro_yaw * dt_l + c.proc_noise_att) ** 2
         kf.Q = np.diag([pos_xy, pos_xy, pos_z, vel_xy, vel_xy, vel_z, att_rp, att_rp, att_y])
+        self._noise: dict[int, np.ndarray] = {}  # loops → loops·Q (10 at 100 Hz)
         self._initial_q: Quat = (math.cos(config.initial_yaw / 2.0), 0.0, 0.0,
                                  math.sin(config.initial_yaw / 2.0))
         self._clock_started = False
@@ -256,9 +268,8 @@ class KalmanEstimator(Estimator):
         self._r = _rotation(self._q)
         self._t_ns = t_ns
         self._out_of_bounds = False
-        self._acc_sum = [0.0, 0.0, 0.0]
-        self._gyro_sum = [0.0, 0.0, 0.0]
-        self._count = 0
+        self._accels: list[Vec3] = []  # filtered samples since the last prediction
+        self._gyros: list[Vec3] = []
         self._changed(t_ns)
 
     # -- interface ------------------------------------------------------------------------
@@ -268,8 +279,9 @@ class KalmanEstimator(Estimator):
         return self._front.calibrated
 
     def imu(self, reading: ImuReading) -> None:
-        """Front end, then sum the filtered sample for the next prediction (the firmware's
-        axis3fSubSampler averages them)."""
+        """Front end, then keep the filtered sample for the next prediction, which averages
+        them (the firmware's axis3fSubSampler). Kept, not summed here: two list appends
+        cost a fifth of six running sums in Python, and this runs at 1 kHz."""
         front = self._front
         if not front.push(reading):
             return
@@ -277,16 +289,8 @@ class KalmanEstimator(Estimator):
             # First calibrated sample: the stabilizer (and the filter's clock) starts now.
             self._clock_started = True
             self._t_ns = reading.t_ns
-        ax, ay, az = front.accel
-        gx, gy, gz = front.gyro
-        a, g = self._acc_sum, self._gyro_sum
-        a[0] += ax
-        a[1] += ay
-        a[2] += az
-        g[0] += gx
-        g[1] += gy
-        g[2] += gz
-        self._count += 1
+        self._accels.append(front.accel)
+        self._gyros.append(front.gyro)
 
     def predict(self, t_ns: int) -> None:
         """kalmanCorePredict + kalmanCoreAddProcessNoise over (last prediction, t_ns]."""
@@ -298,45 +302,51 @@ class KalmanEstimator(Estimator):
             self.resets += 1
             self._initialise(t_ns)
             return
-        n = self._count
+        n = len(self._accels)
         dt = (t_ns - self._t_ns) * 1e-9
         if n == 0 or dt <= 0.0:
             return
-        ax, ay, az = (v / n for v in self._acc_sum)
-        gx, gy, gz = (v / n for v in self._gyro_sum)
-        self._acc_sum = [0.0, 0.0, 0.0]
-        self._gyro_sum = [0.0, 0.0, 0.0]
-        self._count = 0
+        # Means of the samples (correctly rounded sums, the same on every Python).
+        ax, ay, az = map(math.fsum, zip(*self._accels))
+        gx, gy, gz = map(math.fsum, zip(*self._gyros))
+        ax, ay, az, gx, gy, gz = ax / n, ay / n, az / n, gx / n, gy / n, gz / n
+        self._accels = []
+        self._gyros = []
         self._t_ns = t_ns
 
         kf = self._kf
-        x, y, z, px, py, pz = kf.x[:PZ + 1, 0].tolist()
+        x, y, z, px, py, pz, _, _, _ = kf.x.ravel().tolist()
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self._r
         gdt = GRAVITY * dt
 
         # Linearised dynamics (kalman_core.c predictDt; drag coefficients dragB are 0 for
         # the Crazyflie 2.x, platform_defaults.h): rows X..Z position, PX..PZ body
         # velocity, D0..D2 attitude error.
-        att = _attitude_block(gx * dt / 2.0, gy * dt / 2.0, gz * dt / 2.0)
-        kf.F = np.array([
-            [1, 0, 0, r00 * dt, r01 * dt, r02 * dt,
-             (py * r02 - pz * r01) * dt, (pz * r00 - px * r02) * dt, (px * r01 - py * r00) * dt],
-            [0, 1, 0, r10 * dt, r11 * dt, r12 * dt,
-             (py * r12 - pz * r11) * dt, (pz * r10 - px * r12) * dt, (px * r11 - py * r10) * dt],
-            [0, 0, 1, r20 * dt, r21 * dt, r22 * dt,
-             (py * r22 - pz * r21) * dt, (pz * r20 - px * r22) * dt, (px * r21 - py * r20) * dt],
-            [0, 0, 0, 1, gz * dt, -gy * dt, 0, gdt * r22, -gdt * r21],
-            [0, 0, 0, -gz * dt, 1, gx * dt, -gdt * r22, 0, gdt * r20],
-            [0, 0, 0, gy * dt, -gx * dt, 1, gdt * r21, -gdt * r20, 0],
-            [0, 0, 0, 0, 0, 0, *att[0]],
-            [0, 0, 0, 0, 0, 0, *att[1]],
-            [0, 0, 0, 0, 0, 0, *att[2]],
-        ])
+        (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = _attitude_block(
+            gx * dt / 2.0, gy * dt / 2.0, gz * dt / 2.0)
+        # F's entries that are not constant, in the row-major order of _F_ENTRIES (the
+        # rest of F is the identity's): one numpy call fills them in.
+        kf.F.flat[_F_ENTRIES] = (
+            r00 * dt, r01 * dt, r02 * dt,
+            (py * r02 - pz * r01) * dt, (pz * r00 - px * r02) * dt, (px * r01 - py * r00) * dt,
+            r10 * dt, r11 * dt, r12 * dt,
+            (py * r12 - pz * r11) * dt, (pz * r10 - px * r12) * dt, (px * r11 - py * r10) * dt,
+            r20 * dt, r21 * dt, r22 * dt,
+            (py * r22 - pz * r21) * dt, (pz * r20 - px * r22) * dt, (px * r21 - py * r20) * dt,
+            gz * dt, -gy * dt, gdt * r22, -gdt * r21,
+            -gz * dt, gx * dt, -gdt * r22, gdt * r20,
+            gy * dt, -gx * dt, gdt * r21, -gdt * r20,
+            a00, a01, a02, a10, a11, a12, a20, a21, a22)
         # filterpy's predict() propagates x linearly (x ← F x); the Crazyflie's x is
         # propagated nonlinearly below, so only the covariance half runs on filterpy's
         # F, P and Q. The firmware's process noise: n loops' worth of its per-loop terms.
         loops = max(1, round(dt * self.config.process_noise_rate_hz))
-        kf.P = kf.F @ kf.P @ kf.F.T + loops * kf.Q
+        noise = self._noise.get(loops)
+        if noise is None:
+            noise = self._noise[loops] = loops * kf.Q
+        # (ndarray.dot rather than @ throughout: the same BLAS call behind less dispatch,
+        # which is most of the cost on 9×9 matrices.)
+        kf.P = kf.F.dot(kf.P).dot(kf.F.T) + noise
 
         if self.flying:
             # In flight the accelerometer sees thrust (body z) plus drag; the horizontal
@@ -370,8 +380,8 @@ class KalmanEstimator(Estimator):
         r22 = self._r[2][2]
         if not self.ready or not d < c.tof_outlier_m or not r22 > c.tof_min_r22:
             return
-        h = np.zeros((1, _DIM))
-        h[0, Z] = 1.0 / r22
+        h = np.zeros(_DIM)
+        h[Z] = 1.0 / r22
         self._scalar_update(h, d - self._kf.x[Z, 0] / r22, c.tof_std_m(d))
         self._after_updates(reading.t_ns)
 
@@ -387,21 +397,19 @@ class KalmanEstimator(Estimator):
         if (not self.ready or not abs(nx) < c.flow_outlier_counts
                 or not abs(ny) < c.flow_outlier_counts):
             return
-        kf = self._kf
-        z = kf.x[Z, 0]
-        px, py = kf.x[PX, 0], kf.x[PY, 0]
+        _, _, z, px, py, _, _, _, _ = self._kf.x.ravel().tolist()
         z_g = max(z, c.flow_min_height_m)
         r22 = self._r[2][2]
         wx, wy, _ = self._front.gyro
         k = reading.dt_s * self._flow_k
         std = c.flow_std_counts * c.flow_resolution
         # Both rows use the state before either update, as mm_flow.c does.
-        hx = np.zeros((1, _DIM))
-        hx[0, Z] = -k * r22 * px / (z_g * z_g)
-        hx[0, PX] = k * r22 / z_g
-        hy = np.zeros((1, _DIM))
-        hy[0, Z] = -k * r22 * py / (z_g * z_g)
-        hy[0, PY] = k * r22 / z_g
+        hx = np.zeros(_DIM)
+        hx[Z] = -k * r22 * px / (z_g * z_g)
+        hx[PX] = k * r22 / z_g
+        hy = np.zeros(_DIM)
+        hy[Z] = -k * r22 * py / (z_g * z_g)
+        hy[PY] = k * r22 / z_g
         self._scalar_update(hx, nx * c.flow_resolution - k * (px * r22 / z_g - wy), std)
         self._scalar_update(hy, ny * c.flow_resolution - k * (py * r22 / z_g + wx), std)
         self._after_updates(reading.t_ns)
@@ -421,15 +429,28 @@ class KalmanEstimator(Estimator):
     # -- internals ------------------------------------------------------------------------
 
     def _scalar_update(self, h: np.ndarray, innovation: float, std: float) -> None:
-        """kalmanCoreScalarUpdate: one Joseph-form update with Jacobian row ``h``.
+        """kalmanCoreScalarUpdate: one update with Jacobian row ``h`` (shape 9), the
+        residual ``innovation`` = measured − h(x) of the nonlinear model and noise ``std``.
 
-        filterpy forms the residual as z − H·x, right for linear models only; the
-        Crazyflie's models are nonlinear, so z is handed over as innovation + H·x, which
-        makes filterpy's residual exactly ``innovation`` = measured − h(x).
+        The firmware, like filterpy's ``KalmanFilter.update``, evaluates the Joseph form
+        (I − K H) P (I − K H)ᵀ + K R Kᵀ. With the optimal gain K = φ/s (φ = P Hᵀ, s =
+        H P Hᵀ + R, a scalar) it equals P − φφᵀ/s exactly — expanded, the K H P Hᵀ Kᵀ and
+        K R Kᵀ terms sum to φφᵀ/s — and written so it takes three numpy calls instead of
+        ten (each costs as much as ~40 float operations in Python) and is symmetric by
+        construction (φᵢφⱼ = φⱼφᵢ), so the bounds need not symmetrise it. P is positive
+        semi-definite in exact arithmetic since s > H P Hᵀ; ``tests/test_estimator.py``
+        checks the posterior against filterpy's own update.
         """
         kf = self._kf
-        kf.update(innovation + (h @ kf.x).item(), R=np.array([[std * std]]), H=h)
-        self._bound_covariance()
+        p = kf.P
+        ph = p.dot(h)
+        s = float(ph.dot(h)) + std * std
+        x = kf.x.ravel()  # a view of the (9, 1) state
+        x += ph * (innovation / s)
+        update = ph.reshape(_DIM, 1) * ph  # φφᵀ, entry by entry φᵢφⱼ
+        update *= -1.0 / s
+        update += p
+        self._clamp_covariance(update)
 
     def _after_updates(self, t_ns: int) -> None:
         self._fold_attitude()
@@ -440,34 +461,40 @@ class KalmanEstimator(Estimator):
         """kalmanCoreFinalize: turn the quaternion by the attitude error, rotate P to the
         new attitude (the covariance correction), zero the error."""
         kf = self._kf
-        v0, v1, v2 = kf.x[D0:D2 + 1, 0].tolist()
+        v0, v1, v2 = kf.x.ravel().tolist()[D0:]
         big = max(abs(v0), abs(v1), abs(v2))
         if _FOLD_MIN_RAD < big < _FOLD_MAX_RAD:
             self._q = _rotate_by(self._q, v0, v1, v2)
-            # A P Aᵀ with A the identity but for the attitude block M: only the attitude
-            # rows and columns change. d = tan(|v|/2)·v/|v| ≈ v/2 for update-sized errors.
-            m = np.array(_attitude_block(v0 / 2.0, v1 / 2.0, v2 / 2.0))
-            p = kf.P
-            p[D0:, :] = m @ p[D0:, :]
-            p[:, D0:] = p[:, D0:] @ m.T
+            # A P Aᵀ with A the identity but for the attitude block M (rows and columns
+            # D0..D2). d = tan(|v|/2)·v/|v| ≈ v/2 for update-sized errors.
+            a = self._fold
+            a[D0:, D0:] = _attitude_block(v0 / 2.0, v1 / 2.0, v2 / 2.0)
+            kf.P = a.dot(kf.P).dot(a.T)
             self._r = _rotation(self._q)
-        kf.x[D0:D2 + 1, 0] = 0.0
-        self._bound_covariance()
+            # The firmware bounds P here whether it turned or not; unturned, P is as the
+            # last update left it, already bounded, and bounding is idempotent.
+            self._bound_covariance()
+        kf.x[D0:] = 0.0
 
     def _bound_covariance(self) -> None:
-        """Symmetrise P and clamp it as kalman_core.c does: every entry at most
-        MAX_COVARIANCE (NaN included), the diagonal at least MIN_COVARIANCE."""
-        c = self.config
+        """Symmetrise P and clamp it as kalman_core.c does (:meth:`_clamp_covariance`)."""
         p = self._kf.P
-        p = 0.5 * (p + p.T)
-        np.fmin(p, c.max_covariance, out=p)  # fmin, unlike minimum, maps NaN to the bound
-        diagonal = p.ravel()[::_DIM + 1]     # a view: p is a fresh contiguous array
-        np.fmax(diagonal, c.min_covariance, out=diagonal)
+        p = p + p.T  # a fresh array: the in-place steps of the clamp touch nothing else
+        p *= 0.5
+        self._clamp_covariance(p)
+
+    def _clamp_covariance(self, p: np.ndarray) -> None:
+        """P ← ``p`` (symmetric, not shared: changed in place) with every entry at most
+        MAX_COVARIANCE (NaN included) and the diagonal at least MIN_COVARIANCE."""
+        np.fmin(p, self.config.max_covariance, out=p)  # fmin, unlike minimum, maps NaN
+        # The floor is MIN_COVARIANCE on the diagonal and -inf elsewhere: one call bounds
+        # the diagonal and leaves the rest as it is.
+        np.fmax(p, self._covariance_floor, out=p)
         self._kf.P = p
 
     def _check_bounds(self) -> None:
         c = self.config
-        x, y, z, px, py, pz = self._kf.x[:PZ + 1, 0].tolist()
+        x, y, z, px, py, pz, _, _, _ = self._kf.x.ravel().tolist()
         # Written as "within" so that a NaN counts as out of bounds.
         if not (abs(x) <= c.max_position and abs(y) <= c.max_position
                 and abs(z) <= c.max_position and abs(px) <= c.max_velocity
@@ -481,13 +508,22 @@ class KalmanEstimator(Estimator):
 
     def _take_snapshot(self) -> tuple:
         """The state in the output's frames, built at most once per predict/update so that
-        :meth:`estimate` (called at controller rates) mostly just adds the latest body rates."""
+        :meth:`estimate` (called at controller rates) mostly just adds the latest body rates.
+
+        Plain floats: the world-velocity variance, diag(R Σ Rᵀ) of the body-velocity block
+        Σ, is 3×3 algebra that costs less written out than as numpy calls."""
         kf = self._kf
-        x, y, z, px, py, pz = kf.x[:PZ + 1, 0].tolist()
-        r = self._r
-        velocity = tuple(row[0] * px + row[1] * py + row[2] * pz for row in r)
-        rm = np.array(r)
-        vel_var = np.diagonal(rm @ kf.P[PX:PZ + 1, PX:PZ + 1] @ rm.T).tolist()
-        diag = np.diagonal(kf.P).tolist()
-        return (self._state_t_ns, (x, y, z), velocity, self._q, euler_from_quaternion(self._q),
-                tuple(diag[X:Z + 1]), tuple(vel_var), tuple(diag[D0:D2 + 1]))
+        x, y, z, px, py, pz, _, _, _ = kf.x.ravel().tolist()
+        p = kf.P
+        vxx, vxy, vxz, _, vyy, vyz, _, _, vzz = p[PX:PZ + 1, PX:PZ + 1].ravel().tolist()
+        diagonal = p.diagonal().tolist()
+        velocity = []
+        vel_var = []
+        for a, b, c in self._r:
+            # Row (a, b, c) of R: v = R·v_body, and its variance R Σ Rᵀ (Σ symmetric).
+            velocity.append(a * px + b * py + c * pz)
+            vel_var.append(a * a * vxx + b * b * vyy + c * c * vzz
+                           + 2.0 * (a * b * vxy + a * c * vxz + b * c * vyz))
+        return (self._state_t_ns, (x, y, z), tuple(velocity), self._q,
+                euler_from_quaternion(self._q), tuple(diagonal[X:Z + 1]), tuple(vel_var),
+                tuple(diagonal[D0:D2 + 1]))

@@ -39,6 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flight.messages import FlowReading
 from sitl.truth import DroneTruth
 
 
@@ -86,14 +87,11 @@ class FlowConfig:
             raise ValueError(f"max_tilt_rad must be in (0, pi/2], got {self.max_tilt_rad}")
 
 
-@dataclass(frozen=True, slots=True)
-class FlowSample:
-    """Accumulated flow over ``dt_s``, in body-aligned axes (see module docstring)."""
-
-    t_ns: int        # simulated time of the read
-    dpixel_x: float  # counts; whole numbers when quantised
-    dpixel_y: float  # counts
-    dt_s: float      # accumulation interval (s)
+#: Accumulated flow over ``dt_s``, in body-aligned axes (see module docstring): what the
+#: STM32 reads, so ``flight.messages.FlowReading`` itself (``t_ns`` the simulated time of
+#: the read, ``dpixel_x``/``dpixel_y`` counts — whole numbers when quantised — and
+#: ``dt_s`` the accumulation interval in s), handed to the STM32 without a copy.
+FlowSample = FlowReading
 
 
 class Flow:

@@ -39,6 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flight.messages import ImuReading
 from sitl.truth import Inertial, Vec3
 
 #: The datasheet's "g" (ISO 80000-3 standard gravity), m/s².
@@ -116,13 +117,11 @@ class ImuConfig:
                 / math.sqrt(self.rate_hz))
 
 
-@dataclass(frozen=True, slots=True)
-class ImuSample:
-    """One raw IMU reading, in ``body`` (FLU), unfiltered."""
-
-    t_ns: int    # simulated time of the sample
-    gyro: Vec3   # rad/s about body x, y, z
-    accel: Vec3  # specific force, m/s²
+#: One raw IMU reading, in ``body`` (FLU), unfiltered — what the STM32 reads over the bus,
+#: so it is ``flight.messages.ImuReading`` itself (``t_ns`` the simulated time of the
+#: sample, ``gyro`` rad/s about body x, y, z, ``accel`` m/s² of specific force): the world
+#: hands each sample to the STM32 as it is, with no copy per sample at 1 kHz.
+ImuSample = ImuReading
 
 
 class Imu:

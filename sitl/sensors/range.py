@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flight.messages import RangeReading
 from sitl.truth import DroneTruth
 
 #: zranger2.c ``expStdB`` (m) at ``expPointB`` (m), which fix ``expCoeff``.
@@ -75,12 +76,10 @@ class RangeConfig:
             1.0 + math.exp(self.noise_exp_coeff_per_m * (distance_m - self.noise_point_a_m)))
 
 
-@dataclass(frozen=True, slots=True)
-class RangeSample:
-    """One ToF reading: distance along the sensor's axis to the floor."""
-
-    t_ns: int          # simulated time of the read
-    distance_m: float  # m; whole millimetres when quantised
+#: One ToF reading, distance along the sensor's axis to the floor: what the STM32 reads,
+#: so ``flight.messages.RangeReading`` itself (``t_ns`` the simulated time of the read,
+#: ``distance_m`` in m, whole millimetres when quantised), handed over without a copy.
+RangeSample = RangeReading
 
 
 class Range:
