@@ -4,7 +4,8 @@
     perception train --model NAME --data DIR --seed S --out RUN [--epochs N]
                      [--epoch-samples N] [--max-minutes M] [--threads T]
                      [--state-size N] [--no-augment] [--quiet]
-    perception eval --model RUN/model.pt --data DIR [--split test] [--json] [--threads T]
+    perception eval --model RUN|stateless|stateful [--data DIR | --n N --seed S]
+                    [--split test] [--json] [--threads T]
     perception dataset --n N --seed S --out DIR [--workers W] [--quiet]
     perception node --lockstep | --port URL --frames SOCKET [--model M] [--int8]
                     [--latency-ms MS] [--jitter-ms MS] [--seed S]
@@ -185,7 +186,7 @@ def _format_eval(result: dict) -> str:
 
     header = ("subject", "n", *(f"MAE {o}" for o in OUTPUTS), *(f"R² {o}" for o in OUTPUTS))
     rows = [header]
-    for name, m in [("all", result), *result["per_subject"].items()]:
+    for name, m in [("all", result), *result.get("per_subject", {}).items()]:
         rows.append((name, str(m["n"]), *(f"{m['mae'][o]:.3f}" for o in OUTPUTS),
                      *(_fmt(m["r2"][o]) for o in OUTPUTS)))
     widths = [max(len(r[i]) for r in rows) for i in range(len(header))]
@@ -201,9 +202,20 @@ def cmd_eval(args: argparse.Namespace) -> int:
     from perception.data import open_dataset
     from perception.evaluate import evaluate, load_model
 
+    from perception.runtime import resolve_model
+
     torch.set_num_threads(args.threads)
-    model = load_model(args.model)
-    result = evaluate(model, open_dataset(args.data), args.split)
+    model = load_model(resolve_model(args.model))
+    if args.data is not None:
+        result = evaluate(model, open_dataset(args.data), args.split)
+    else:
+        from perception.data import CENTRAL_OFFSET
+        from perception.dataset import held_out_samples
+        from perception.evaluate import evaluate_arrays
+
+        frames, labels, state = held_out_samples(args.n, args.seed)
+        result = evaluate_arrays(model, frames, labels, state, CENTRAL_OFFSET)
+        result.update(split="test", seed=args.seed)
     print(json.dumps(result) if args.json else _format_eval(result))
     return 0
 
@@ -358,10 +370,17 @@ def build_parser() -> argparse.ArgumentParser:
                        description="MAE and R² per output (x, y, z, phi; phi errors wrapped) "
                                    "on the central window with the real state, overall and "
                                    "per subject.")
-    p.add_argument("--model", required=True, metavar="PATH",
-                   help="model.pt, or the run directory holding it")
-    p.add_argument("--data", required=True, metavar="DIR", help="dataset directory")
+    p.add_argument("--model", required=True, metavar="RUN|NAME",
+                   help="model.pt, the run directory holding it, or a shipped model "
+                        "(stateless, mlp, stateful = mlp)")
+    p.add_argument("--data", metavar="DIR",
+                   help="dataset directory (default: render held-out test samples)")
     p.add_argument("--split", choices=("train", "val", "test"), default="test")
+    p.add_argument("--n", type=_positive(int), default=512, metavar="N",
+                   help="without --data: held-out samples to render (default 512)")
+    p.add_argument("--seed", type=int, default=1, metavar="S",
+                   help="without --data: the dataset seed to render them from (default 1, "
+                        "the shipped models')")
     p.add_argument("--json", action="store_true",
                    help='print {"r2": {x, y, z, phi}, "mae": {...}, "n": N, "split": ..., '
                         '"per_subject": {id: {...}}}')

@@ -198,6 +198,21 @@ def meta() -> dict:
     }
 
 
+def held_out_samples(n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """At least ``n`` samples of the held-out test subjects only (frames, labels, state),
+    rendered from the first chunks of the dataset of ``seed`` (so they are that dataset's
+    own test samples)."""
+    parts, count, index = [], 0, 0
+    while count < n:
+        frames, labels, state, subject = generate_chunk(seed, index, CHUNK)
+        test = np.isin(subject, TEST_SUBJECTS)
+        parts.append((frames[test], labels[test], state[test]))
+        count += int(test.sum())
+        index += 1
+    frames, labels, state = (np.concatenate(p) for p in zip(*parts))
+    return frames[:n], labels[:n], state[:n]
+
+
 def generate(out: str | os.PathLike, n: int, seed: int, workers: int = 1,
              progress: bool = True) -> dict:
     """Render `n` samples for `seed` into the dataset directory `out` (see

@@ -102,6 +102,22 @@ def predict(model: Frontnet, dataset: Dataset, indices: np.ndarray,
     return np.concatenate(out) if out else np.empty((0, len(OUTPUTS)), np.float32)
 
 
+@torch.no_grad()
+def evaluate_arrays(model: Frontnet, frames: np.ndarray, labels: np.ndarray,
+                    state: np.ndarray, window_top: int, batch_size: int = EVAL_BATCH) -> dict:
+    """:func:`regression_metrics` of ``model`` on in-memory samples (frames N x H x W,
+    labels N x 4, state N x 2), the window starting at row ``window_top``."""
+    model.eval()
+    out = []
+    for start in range(0, len(frames), batch_size):
+        sl = slice(start, start + batch_size)
+        batch = central_batch(frames[sl], labels[sl], state[sl],
+                              np.full(len(frames[sl]), window_top), model.state_size)
+        out.append(model(batch.images.contiguous(memory_format=torch.channels_last),
+                          batch.state).numpy())
+    return regression_metrics(np.concatenate(out), labels)
+
+
 def evaluate(model: Frontnet, dataset: Dataset, split: str = "test") -> dict:
     """Metrics on ``split`` (:func:`regression_metrics`), plus ``"split"`` and
     ``"per_subject"``: the same metrics for each subject id (as a string key)."""

@@ -3,6 +3,7 @@
 import hashlib
 import math
 
+import numpy as np
 import pytest
 import torch
 
@@ -45,3 +46,43 @@ def test_shipped_model_loads_and_predicts(name):
 def test_unknown_shipped_name_is_a_clear_error():
     with pytest.raises(ModelFileError, match="no shipped weights named 'big'"):
         shipped_dir("big")
+
+
+#: Chunks of the shipped models' dataset regenerated for the R² check (8 x 64 samples, of
+#: which the held-out test subjects' ~90 are scored), and how far R² on ~90 samples may
+#: stray from the manifest's on all 4,233 (sampling spread: measured 0.00-0.07).
+R2_CHECK_CHUNKS = 8
+R2_TOLERANCE = 0.1
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+@torch.no_grad()
+def test_r2_on_a_regenerated_test_set_matches_the_manifest(name):
+    from perception.augment import central_batch
+    from perception.data import CENTRAL_OFFSET
+    from perception.dataset import CHUNK, TEST_SUBJECTS, generate_chunk
+    from perception.evaluate import regression_metrics
+
+    manifest = shipped_manifest(name)
+    seed = manifest["data"]["generator_seed"]
+    parts = [generate_chunk(seed, index, CHUNK) for index in range(R2_CHECK_CHUNKS)]
+    frames, labels, state, subject = (np.concatenate(p) for p in zip(*parts))
+    test = np.isin(subject, TEST_SUBJECTS)
+    model = load_shipped(name)
+    batch = central_batch(frames[test], labels[test], state[test],
+                          np.full(int(test.sum()), CENTRAL_OFFSET), model.state_size)
+    r2 = regression_metrics(model(batch.images, batch.state).numpy(), labels[test])["r2"]
+    for output in ("x", "y", "z"):
+        assert r2[output] == pytest.approx(manifest["metrics"]["test"]["r2"][output],
+                                           abs=R2_TOLERANCE), (output, r2)
+
+
+def test_eval_renders_its_own_held_out_set(capsys):
+    import json
+
+    from perception.cli import main
+
+    assert main(["eval", "--model", "stateful", "--n", "40", "--json", "--threads", "1"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["n"] == 40 and set(result["r2"]) == {"x", "y", "z", "phi"}
+    assert result["r2"]["x"] > 0.3      # a model that sees the subject, not a constant
