@@ -148,6 +148,10 @@ class FrameParser:
 
     def feed(self, data: bytes) -> list[Frame]:
         """Add received bytes; return the frames they completed, in stream order."""
+        if not data:
+            # Nothing new: what is kept is an undecided candidate (or nothing), and a
+            # rescan would decide nothing and count nothing. (Links are polled often.)
+            return []
         self._rest += data
         return self._scan(final=False)
 

@@ -282,7 +282,8 @@ class SimWire:
         """Move simulated time forward to ``t_ns`` (never backwards)."""
         if t_ns < self.now_ns:
             raise ValueError(f"time runs forward: {t_ns} < {self.now_ns}")
-        self.now_ns = int(t_ns)
+        # (int() only for other integer types: the lockstep clock calls this every tick.)
+        self.now_ns = t_ns if type(t_ns) is int else int(t_ns)
 
     def byte_time_ns(self, n_bytes: int = 1) -> int:
         """Line time of ``n_bytes`` on an idle line, rounded up to whole ns."""

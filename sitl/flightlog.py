@@ -19,8 +19,9 @@ The file is laid out as the ``mcap`` library's ``Writer`` lays it out (same reco
 order, same summary: schemas, channels, statistics, chunk and metadata indexes), and every
 record but two is serialised by ``mcap.records``. The two are the ones written per message:
 the Message record (packed with one ``struct`` call) and the chunk's Message Index records.
-``Writer.add_message`` costs ~4 µs a message in Python — a tenth of the flight loop's
-budget at ~1100 messages per simulated second — and this path ~1 µs.
+Replaying a kneel flight's ~1100 messages per simulated second, a message costs 2.8 µs
+here against 6.6 µs through ``Writer.add_message`` (JSON and compression included; 29k
+against 67k instructions), so the log takes ~3 µs of each 1 ms tick instead of ~7.5.
 """
 
 from __future__ import annotations
@@ -94,6 +95,7 @@ def to_json(obj: Any) -> bytes:
 #: 0), log time, publish time (MCAP spec; little-endian).
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")
 _MESSAGE_HEAD_LEN = _MESSAGE_HEAD.size - 9  # the part of it the record length counts
+_MESSAGE_OPCODE = int(Opcode.MESSAGE)  # a plain int: struct converts an IntEnum slowly
 
 
 def _record_bytes(record: McapRecord) -> bytes:
@@ -178,7 +180,7 @@ class _McapFile:
             if len(self._chunk_index) == 1:  # the chunk's first message
                 self._chunk_start = self._chunk_end = log_time_ns
         index += (log_time_ns, len(chunk))
-        chunk += _MESSAGE_HEAD.pack(Opcode.MESSAGE, _MESSAGE_HEAD_LEN + len(data), channel_id,
+        chunk += _MESSAGE_HEAD.pack(_MESSAGE_OPCODE, _MESSAGE_HEAD_LEN + len(data), channel_id,
                                     0, log_time_ns, log_time_ns)
         chunk += data
         if log_time_ns < self._chunk_start:
@@ -192,7 +194,7 @@ class _McapFile:
         """Write the chunk in progress (if it holds a message) and its message indexes."""
         if not self._chunk_index:
             return
-        raw = bytes(self._chunk)
+        raw = self._chunk  # compressed and checksummed in place, not copied
         compressed = self._compressor.compress(raw)
         start, end = self._chunk_start, self._chunk_end
         chunk = _record_bytes(Chunk(compression="zstd", data=compressed, message_start_time=start,

@@ -147,6 +147,7 @@ def test_chunking_never_changes_the_result_even_on_corrupt_input(cuts, flips, in
     chunked = []
     for piece in _split(data, cuts):
         chunked += chunked_parser.feed(piece)
+        chunked += chunked_parser.feed(b"")  # a poll that found nothing changes nothing
     chunked += chunked_parser.finish()
     assert _signature(chunked, chunked_parser) == _signature(whole, whole_parser)
     originals = set(VECTORS)

@@ -52,8 +52,12 @@ def test_bench_reports_every_case():
     result = sitl("bench", "--duration", "0.5", "--repeats", "1", "--json")
     assert result.returncode == 0, result.stderr
     report = json.loads(result.stdout)
-    assert [row["case"] for row in report["rows"]][0] == "bare JSBSim loop"
-    assert len(report["rows"]) == 5 and report["target_realtime_factor"] == 50.0
+    cases = [row["case"] for row in report["rows"]]
+    assert cases[0] == "bare JSBSim loop" and cases[-1] == "world + flight stack (follow, oracle GAP8)"
+    assert len(cases) == 6 and report["target_realtime_factor"] == 50.0
+    follow = report["rows"][-1]
+    assert report["follow_vs_target"] == pytest.approx(follow["realtime_factor"] / 20.0)
+    assert report["follow_vs_budget"] == pytest.approx(follow["realtime_factor"] / 35.0)
 
 
 def test_ctrl_c_finishes_the_log_cleanly(tmp_path):

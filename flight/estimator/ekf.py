@@ -18,7 +18,8 @@ One cycle, as the firmware's ``kalmanTask``:
   summed for the next prediction (``axis3fSubSampler``);
 - :meth:`predict` (100 Hz, ``PREDICT_RATE``): dynamics on the mean IMU sample; covariance
   ``A P Aᵀ``; process noise; covariance bounds;
-- :meth:`flow` / :meth:`range`: scalar Joseph-form updates, then the attitude fold (the
+- :meth:`flow` / :meth:`range`: scalar updates (the Joseph form's result, written for
+  the optimal gain: :meth:`KalmanEstimator._scalar_update`), then the attitude fold (the
   firmware folds once per 1 ms loop, after all queued readings; we fold after each
   reading, which is the same whenever at most one reading arrives per millisecond).
 
@@ -216,11 +217,10 @@ class KalmanEstimator(Estimator):
     """The firmware's EKF behind the common estimator interface (see the module docstring).
 
     ``filterpy.kalman.KalmanFilter`` holds x, P, Q and F. The measurement updates are its
-    ``update`` (the Joseph form) specialised to the scalar measurements of this filter
-    (:meth:`_scalar_update`; ``tests/test_estimator.py`` checks it against filterpy's own
-    update). What filterpy has no model for is written here: the nonlinear prediction of x
-    and of the quaternion, the measurement Jacobians, the attitude fold and the firmware's
-    covariance bounds.
+    ``update`` specialised to the scalar measurements of this filter (:meth:`_scalar_update`;
+    ``tests/test_estimator.py`` checks it against filterpy's own update). What filterpy has
+    no model for is written here: the nonlinear prediction of x and of the quaternion, the
+    measurement Jacobians, the attitude fold and the firmware's covariance bounds.
     """
 
     def __init__(self, config: KalmanConfig = KalmanConfig()) -> None:
@@ -435,11 +435,11 @@ class KalmanEstimator(Estimator):
         The firmware, like filterpy's ``KalmanFilter.update``, evaluates the Joseph form
         (I − K H) P (I − K H)ᵀ + K R Kᵀ. With the optimal gain K = φ/s (φ = P Hᵀ, s =
         H P Hᵀ + R, a scalar) it equals P − φφᵀ/s exactly — expanded, the K H P Hᵀ Kᵀ and
-        K R Kᵀ terms sum to φφᵀ/s — and written so it takes three numpy calls instead of
-        ten (each costs as much as ~40 float operations in Python) and is symmetric by
-        construction (φᵢφⱼ = φⱼφᵢ), so the bounds need not symmetrise it. P is positive
-        semi-definite in exact arithmetic since s > H P Hᵀ; ``tests/test_estimator.py``
-        checks the posterior against filterpy's own update.
+        K R Kᵀ terms sum to φφᵀ/s — and written so it takes half the numpy calls (each
+        costs as much as ~40 float operations in Python) and is symmetric by construction
+        (φᵢφⱼ = φⱼφᵢ), so the bounds need not symmetrise it. P stays positive semi-definite
+        (s > H P Hᵀ); ``tests/test_estimator.py`` checks the posterior against filterpy's
+        own update.
         """
         kf = self._kf
         p = kf.P
