@@ -43,20 +43,27 @@ def save_model(model: Frontnet, path: Path, **extra: object) -> None:
     os.replace(tmp, path)
 
 
+def read_model_file(path: Path, file_format: str, kind: str = "model") -> dict:
+    """The saved dict of a model file of ``file_format`` (``kind`` names it in errors:
+    "model", "int8 model"); ModelFileError if it is missing, damaged or another format."""
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise ModelFileError(f"{path}: no such {kind} file") from None
+    except Exception as exc:  # torch raises many types for a damaged file
+        raise ModelFileError(f"{path}: unreadable {kind} file ({type(exc).__name__})") from None
+    if not isinstance(blob, dict) or blob.get("format") != file_format:
+        raise ModelFileError(f"{path}: not a {file_format} file")
+    return blob
+
+
 def load_model(path: str | os.PathLike) -> Frontnet:
     """The model saved at ``path`` (a model.pt, or a run directory holding one), in eval
     mode."""
     path = Path(path)
     if path.is_dir():
         path = path / "model.pt"
-    try:
-        blob = torch.load(path, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise ModelFileError(f"{path}: no such model file") from None
-    except Exception as exc:  # torch raises many types for a damaged file
-        raise ModelFileError(f"{path}: unreadable model file ({type(exc).__name__})") from None
-    if not isinstance(blob, dict) or blob.get("format") != MODEL_FORMAT:
-        raise ModelFileError(f"{path}: not a {MODEL_FORMAT} file")
+    blob = read_model_file(path, MODEL_FORMAT)
     name, state_size = blob["model"], int(blob["state_size"])
     if name not in MODEL_NAMES:
         raise ModelFileError(f"{path}: unknown model {name!r}")

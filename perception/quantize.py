@@ -72,7 +72,7 @@ from tqdm import tqdm
 
 from perception.augment import central_batch
 from perception.data import OUTPUTS, Dataset, sha256_file
-from perception.evaluate import ModelFileError, evaluate, load_model
+from perception.evaluate import ModelFileError, evaluate, load_model, read_model_file
 from perception.models import MODEL_NAMES, Frontnet, build_model
 
 INT8_FORMAT = "statefly-frontnet-int8/1"
@@ -196,15 +196,8 @@ def save_int8(model: Frontnet, path: Path) -> None:
 def load_int8(path: str | os.PathLike) -> Frontnet:
     """The int8 model saved at ``path`` (a model_int8.pt), in eval mode."""
     path = Path(path)
-    try:
-        with quiet_deprecation():
-            blob = torch.load(path, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise ModelFileError(f"{path}: no such int8 model file") from None
-    except Exception as exc:  # torch raises many types for a damaged file
-        raise ModelFileError(f"{path}: unreadable int8 model file ({type(exc).__name__})") from None
-    if not isinstance(blob, dict) or blob.get("format") != INT8_FORMAT:
-        raise ModelFileError(f"{path}: not a {INT8_FORMAT} file")
+    with quiet_deprecation():
+        blob = read_model_file(path, INT8_FORMAT, "int8 model")
     name, state_size = blob["model"], int(blob["state_size"])
     if name not in MODEL_NAMES or name == "double":
         raise ModelFileError(f"{path}: no int8 form of model {name!r}")
