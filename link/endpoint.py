@@ -14,6 +14,12 @@ from link.stats import LinkStats
 from link.transport import Transport
 
 
+def heartbeat(mav: mavlink.MAVLink) -> mavlink.MAVLink_message:
+    """The HEARTBEAT both processors send once a second (an onboard computer, active)."""
+    return mav.heartbeat_encode(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                                mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE)
+
+
 class Endpoint:
     """Sends and receives dialect frames on a transport, with statistics and health.
 
@@ -59,9 +65,7 @@ class Endpoint:
         return frame
 
     def send_heartbeat(self) -> bytes:
-        return self.send(self.mav.heartbeat_encode(
-            mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-            mavlink.MAV_STATE_ACTIVE))
+        return self.send(heartbeat(self.mav))
 
     def receive(self, data: bytes) -> list[Frame]:
         """Parse bytes obtained elsewhere (e.g. a timed read of the simulated wire)."""

@@ -43,6 +43,7 @@ import numpy as np
 
 from link.dialect import statefly as mavlink
 from link.encoder import Encoder
+from link.endpoint import heartbeat
 from link.ids import GAP8_COMPONENT, SYSTEM_ID
 from link.parser import FrameParser
 from perception import channel as ch
@@ -115,9 +116,7 @@ class Gap8App:
         if now_ns < self._next_heartbeat_ns:
             return []
         self._next_heartbeat_ns = now_ns - now_ns % HEARTBEAT_PERIOD_NS + HEARTBEAT_PERIOD_NS
-        return [(now_ns, self._encoder.encode(self._encoder.mav.heartbeat_encode(
-            mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-            mavlink.MAV_STATE_ACTIVE)))]
+        return [(now_ns, self._encoder.encode(heartbeat(self._encoder.mav)))]
 
     def frame(self, now_ns: int, seq: int, image: np.ndarray,
               capture_time_ns: int | None = None) -> tuple[bool, list[tuple[int, bytes]]]:

@@ -52,7 +52,7 @@ from sitl.oracle import OracleGap8, base_pose
 from sitl.render import render
 from sitl.rotation import tilt, yaw_quat
 from sitl.scenario import Scenario
-from sitl.scene import Scene, scene_at, scene_update
+from sitl.scene import scene_at, scene_update
 from sitl.sensors import Flow, Imu, Range
 from sitl.stm32 import SIM_EPOCH_UNIX_NS, Stm32
 from sitl.subject import builtin_subject, head_pose
@@ -288,20 +288,20 @@ class World:
                                     self._camera_rng)
         self.bridge.frame(t_ns, self._frame_seq, frame)
         self._frame_seq += 1
-        self._log_capture(t_ns, scene, frame)
+        self._record_capture(t_ns, base_pose(truth, CAMERA_OFFSET_M, scene.head_position,
+                                             scene.head_yaw))
+        if self.log is not None:
+            self.log.write("/camera/image", t_ns,
+                           schemas.raw_image_mono8(t_ns, "camera", window(frame)))
 
-    def _log_capture(self, t_ns: int, scene: Scene, frame: np.ndarray | None) -> None:
-        """The truth at a frame's capture (for the summary's MAE and /perception/truth) and
-        the window the CNN saw."""
-        pose = base_pose(self.truth(), CAMERA_OFFSET_M, scene.head_position, scene.head_yaw)
+    def _record_capture(self, t_ns: int, pose: tuple[float, float, float, float]) -> None:
+        """The true base pose at a frame's capture: kept for the summary's MAE, logged on
+        /perception/truth."""
         self._truth_at_capture[t_ns] = pose
         if self.log is not None:
             x, y, z, phi = pose
             self.log.write("/perception/truth", t_ns, {"x": x, "y": y, "z": z, "phi": phi,
                                                        "capture_time_ns": t_ns})
-            if frame is not None:
-                self.log.write("/camera/image", t_ns,
-                               schemas.raw_image_mono8(t_ns, "camera", window(frame)))
 
     def _prediction_received(self, capture_ns: int, x: float, y: float, z: float,
                              phi: float) -> None:
@@ -315,11 +315,8 @@ class World:
 
     def _camera(self, t_ns: int) -> None:
         head, yaw = head_pose(self.subject, self.behaviour.at(self.t_rel_s(t_ns)))
-        x, y, z, phi = self.oracle.frame(t_ns, self.truth(), CAMERA_OFFSET_M, head, yaw)
-        self._truth_at_capture[t_ns] = (x, y, z, phi)
-        if self.log is not None:
-            self.log.write("/perception/truth", t_ns, {"x": x, "y": y, "z": z, "phi": phi,
-                                                       "capture_time_ns": t_ns})
+        self._record_capture(t_ns, self.oracle.frame(t_ns, self.truth(), CAMERA_OFFSET_M,
+                                                     head, yaw))
 
     def _crash_check(self, t_ns: int) -> None:
         if self.crashed:
