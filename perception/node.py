@@ -179,6 +179,10 @@ def load(config: ch.NodeConfig, cache: dict | None = None) -> Runtime:
 def serve_lockstep(chan: ch.Channel) -> int:
     """Serve flights over ``chan`` until it closes: RESET starts one, then LINK and FRAME
     messages in time order. Returns the exit status."""
+    # torch takes a second or more to import: doing it before the first RESET arrives
+    # overlaps it with the world's own start-up, which sends that RESET only when done.
+    import perception.runtime  # noqa: F401
+
     cache: dict = {}
     app: Gap8App | None = None
     try:

@@ -120,7 +120,9 @@ def quiet_deprecation():
         yield
 
 
-def _use_engine() -> None:
+def use_engine() -> None:
+    """Select the quantised engine the int8 models are packed for; ModelFileError if this
+    torch lacks it."""
     # Process-wide: the int8 weights are packed for the engine current at convert and load.
     if QUANT_ENGINE not in torch.backends.quantized.supported_engines:
         raise ModelFileError(f"int8 models need torch's {QUANT_ENGINE} quantised engine; this "
@@ -143,7 +145,7 @@ def prepare_int8(model: Frontnet, qconfig: QConfig | None = None) -> Frontnet:
     if model.state_as_channels:
         raise ValueError(f"{model.name}: the state enters the first convolution as image "
                          f"planes; it cannot stay float in an int8 backbone")
-    _use_engine()
+    use_engine()
     model = copy.deepcopy(model).eval()
     backbone = model.backbone
     fuse_modules(backbone, _conv_bn_relu_groups(backbone), inplace=True)
@@ -158,7 +160,7 @@ def prepare_int8(model: Frontnet, qconfig: QConfig | None = None) -> Frontnet:
 
 def convert_int8(prepared: Frontnet) -> Frontnet:
     """The int8 model from a calibrated :func:`prepare_int8` model (in place; eval mode)."""
-    _use_engine()
+    use_engine()
     with quiet_deprecation():
         return convert(prepared.eval(), inplace=True)
 

@@ -20,6 +20,13 @@ Determinism: the graph is fixed at load, warmed up there (TorchScript's profilin
 specialises a graph on its first calls), and runs on one thread by default, so equal inputs
 give bit-equal outputs.
 
+Graph cache: tracing and freezing take about a second, more than the rest of a node's
+start-up after importing torch, so the frozen graph is saved (``torch.jit.save``) in
+:func:`graph_cache_dir` under a key of the model file's SHA-256, the torch version and the
+quantised engine, and later loads of the same file take it from there (a few ms). A loaded
+graph gives bit-equal outputs to a fresh trace. The cache is only an optimisation: an
+unwritable directory or an unreadable entry means the graph is traced again.
+
 Models are named as a shipped name (:data:`perception.weights.SHIPPED`, or an alias of
 :data:`ALIASES`), a run directory, or a file: ``model.pt`` for float, ``model_int8.pt``
 for int8 (a directory or name resolves to the one asked for).
@@ -27,8 +34,13 @@ for int8 (a directory or name resolves to the one asked for).
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
+import json
 import os
+import tempfile
 import warnings
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,7 +49,7 @@ import torch
 
 from perception.evaluate import ModelFileError, load_model
 from perception.models import IMAGE_SHAPE, Frontnet
-from perception.quantize import INT8_FILE, load_int8, quiet_deprecation
+from perception.quantize import INT8_FILE, QUANT_ENGINE, load_int8, quiet_deprecation, use_engine
 from perception.weights import SHIPPED, shipped_dir
 
 FLOAT_FILE = "model.pt"
@@ -46,6 +58,9 @@ ALIASES = {"stateful": "mlp"}
 WARMUP_CALLS = 3
 WINDOW_SHAPE = IMAGE_SHAPE[1:]
 """Rows, columns of the window the runtime takes: the CNN's 96 x 160."""
+CACHE_ENV = "STATEFLY_CACHE_DIR"
+"""Environment variable naming the graph cache's directory (module docstring)."""
+_GRAPH_META = "statefly.json"  # the extra file in a cached graph: model name, state size
 
 
 def resolve_model(path_or_name: str | os.PathLike, int8: bool = False) -> Path:
@@ -119,17 +134,81 @@ def _trace(model: Frontnet, int8: bool) -> torch.jit.ScriptModule:
     image, state = model.example_inputs(1)
     image = image.contiguous(memory_format=torch.channels_last)
     inputs = (image,) if state is None else (image, state)
-    with torch.no_grad(), warnings.catch_warnings(), quiet_deprecation():
+    with torch.no_grad(), _quiet_jit():
+        graph = torch.jit.freeze(torch.jit.trace(model.eval(), inputs))
+    _warm_up(graph, model.state_size)
+    return graph
+
+
+@contextlib.contextmanager
+def _quiet_jit() -> Iterator[None]:
+    with warnings.catch_warnings(), quiet_deprecation():
         # Frontnet.forward checks its input shapes in Python; at a fixed batch 1 the
         # tracer's "treated as a constant" warnings are exactly right.
         warnings.filterwarnings("ignore", category=torch.jit.TracerWarning)
         # torch 2.13 deprecates TorchScript for torch.compile, which here takes ~30 s to
         # compile and runs this model slower (0.81 against 0.63 ms a frame, one core).
         warnings.filterwarnings("ignore", message=r"`torch\.jit\.\w+` is deprecated")
-        graph = torch.jit.freeze(torch.jit.trace(model.eval(), inputs))
+        yield
+
+
+def _warm_up(graph: torch.jit.ScriptModule, state_size: int) -> None:
+    image = torch.zeros(1, *IMAGE_SHAPE).contiguous(memory_format=torch.channels_last)
+    inputs = (image, torch.zeros(1, state_size)) if state_size else (image,)
+    with torch.no_grad():
         for _ in range(WARMUP_CALLS):
             graph(*inputs)
-    return graph
+
+
+def graph_cache_dir() -> Path:
+    """The graph cache: ``$STATEFLY_CACHE_DIR``, else ``statefly/graphs`` in
+    ``$XDG_CACHE_HOME`` (default ``~/.cache``)."""
+    if os.environ.get(CACHE_ENV):
+        return Path(os.environ[CACHE_ENV])
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "statefly" / "graphs"
+
+
+def _cache_entry(path: Path, int8: bool) -> Path | None:
+    """Where the graph of the model file ``path`` is cached (None if the file is
+    unreadable: loading it reports why)."""
+    try:
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    except OSError:
+        return None
+    kind = f"int8-{QUANT_ENGINE}" if int8 else "float"
+    return graph_cache_dir() / f"{digest[:32]}-torch{torch.__version__}-{kind}.pt"
+
+
+def _load_cached(entry: Path) -> tuple[str, int, torch.jit.ScriptModule] | None:
+    meta = {_GRAPH_META: ""}
+    try:
+        with _quiet_jit():
+            graph = torch.jit.load(entry, map_location="cpu", _extra_files=meta)
+        info = json.loads(meta[_GRAPH_META])
+        name, state_size = info["model"], int(info["state_size"])
+    except Exception:  # a missing, partial or foreign file: trace afresh
+        return None
+    _warm_up(graph, state_size)
+    return name, state_size, graph
+
+
+def _store(entry: Path, graph: torch.jit.ScriptModule, model: Frontnet) -> None:
+    meta = {_GRAPH_META: json.dumps({"model": model.name, "state_size": model.state_size})}
+    part = None
+    try:
+        entry.parent.mkdir(parents=True, exist_ok=True)
+        # Written aside and renamed: a concurrent node never reads half a file.
+        with tempfile.NamedTemporaryFile(dir=entry.parent, suffix=".part", delete=False) as f:
+            part = Path(f.name)
+            with _quiet_jit():
+                torch.jit.save(graph, f, _extra_files=meta)
+        os.replace(part, entry)
+    except OSError:
+        if part is not None:
+            part.unlink(missing_ok=True)   # no cache here: every load traces
+
+
 
 
 def load_runtime(path_or_name: str | os.PathLike, *, int8: bool = False,
@@ -142,6 +221,16 @@ def load_runtime(path_or_name: str | os.PathLike, *, int8: bool = False,
     if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
         raise ValueError(f"threads must be a positive integer, got {threads!r}")
     path = resolve_model(path_or_name, int8)
-    model = load_int8(path) if int8 else load_model(path)
     torch.set_num_threads(threads)
-    return Runtime(model.name, model.state_size, int8, path, _trace(model, int8))
+    if int8:
+        use_engine()
+    entry = _cache_entry(path, int8)
+    cached = _load_cached(entry) if entry is not None else None
+    if cached is not None:
+        name, state_size, graph = cached
+        return Runtime(name, state_size, int8, path, graph)
+    model = load_int8(path) if int8 else load_model(path)
+    graph = _trace(model, int8)
+    if entry is not None:
+        _store(entry, graph, model)
+    return Runtime(model.name, model.state_size, int8, path, graph)

@@ -114,17 +114,30 @@ def _print_summary(summary) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from sitl.world import World
-
-    from sitl.gap8 import NodeFailed
+    from sitl.gap8 import NodeProcess
 
     scenario = _link_faults(args, _scenario(args))
     perception = _perception(args, scenario)
+    # The node's start-up (torch, the model) is the command's longest: it starts before
+    # the world's own imports (the flight stack, JSBSim) so that the two overlap.
+    node = NodeProcess() if perception is not None else None
+    try:
+        return _run_flight(args, scenario, perception, node)
+    finally:
+        if node is not None:
+            node.close()
+
+
+def _run_flight(args: argparse.Namespace, scenario, perception, node) -> int:
+    """Fly ``scenario`` with ``node`` (started by the caller, None without a CNN)."""
+    from sitl.gap8 import NodeFailed
+    from sitl.world import World
+
     model = perception.model if perception is not None else args.model
     out = Path(args.out) if args.out else _default_log_path(scenario, model)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        world = World(scenario, out, perception=perception)
+        world = World(scenario, out, perception=perception, node=node)
     except OSError as exc:
         raise ConfigError(f"cannot write the log {out}: {exc.strerror}") from None
     if args.kill_node_at is not None:

@@ -10,6 +10,7 @@ from perception.dataset import generate_chunk
 from perception.evaluate import ModelFileError, save_model
 from perception.models import build_model
 from perception.quantize import INT8_FILE, load_int8, save_int8
+import perception.runtime as runtime_module
 from perception.runtime import load_runtime
 from perception.weights import SHIPPED, load_shipped, shipped_dir
 
@@ -143,3 +144,35 @@ def test_bad_inputs_are_refused(runtimes):
         runtime.predict(window, np.array([np.nan], np.float32))
     with pytest.raises(ValueError, match="threads must be a positive integer"):
         load_runtime("mlp", threads=0)
+
+
+def _cache_to(monkeypatch, folder):
+    monkeypatch.setenv(runtime_module.CACHE_ENV, str(folder))
+
+
+def test_a_cached_graph_answers_bit_equal_to_a_fresh_trace(tmp_path, monkeypatch, frames):
+    windows, state = frames
+    _cache_to(monkeypatch, tmp_path)
+    traced = load_runtime("stateful", int8=True)
+    assert len(list(tmp_path.glob("*-int8-*.pt"))) == 1
+
+    def no_tracing(*_):
+        raise AssertionError("traced although the graph is cached")
+    monkeypatch.setattr(runtime_module, "_trace", no_tracing)
+    cached = load_runtime("stateful", int8=True)
+    assert (cached.model_name, cached.state_size) == (traced.model_name, traced.state_size)
+    np.testing.assert_array_equal(_run(cached, windows, state), _run(traced, windows, state))
+
+
+def test_a_damaged_or_unwritable_cache_only_costs_a_trace(tmp_path, monkeypatch, frames):
+    windows, state = frames
+    _cache_to(monkeypatch, tmp_path)
+    expected = _run(load_runtime("stateless"), windows, state)
+    (entry,) = tmp_path.glob("*-float.pt")
+    entry.write_bytes(b"not a graph")
+    np.testing.assert_array_equal(_run(load_runtime("stateless"), windows, state), expected)
+    assert entry.stat().st_size > 1000            # traced again and stored again
+    blocked = tmp_path / "a-file"
+    blocked.write_text("")
+    _cache_to(monkeypatch, blocked / "graphs")    # cannot be created: no cache at all
+    np.testing.assert_array_equal(_run(load_runtime("stateless"), windows, state), expected)
