@@ -484,6 +484,11 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = parser.parse_args(argv)
     args.argv = argv   # recorded in a run's manifest
+    # Loading a cached int8 graph (perception.runtime) makes torch's C++ side warn, once,
+    # that quantised tensors are deprecated, on stderr past Python's warning filters; a
+    # node's last stderr line is what the world reports if it dies. Read at torch's import,
+    # which every command defers to here or later.
+    os.environ.setdefault("TORCH_CPP_LOG_LEVEL", "ERROR")
     try:
         return args.func(args)
     except _user_errors() as exc:
