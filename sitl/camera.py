@@ -189,7 +189,10 @@ class CameraModel:
             img = cv2.GaussianBlur(img, (0, 0), c.blur_sigma_px, borderType=cv2.BORDER_REPLICATE)
         if self._motion_kernel is not None:
             img = cv2.filter2D(img, -1, self._motion_kernel, borderType=cv2.BORDER_REPLICATE)
-        signal = img * self._grey_per_radiance
+        # In place where img is a filter's or the conversion's own output, never into the
+        # caller's pixels (img is then image_linear, or a view of it).
+        owned = img is not image_linear and img.base is None
+        signal = np.multiply(img, self._grey_per_radiance, out=img if owned else None)
         if self._noise_table is not None:
             signal += np.take(self._noise_table,
                               rng.integers(0, 1 << 16, signal.shape, dtype=np.uint16))

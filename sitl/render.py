@@ -3,7 +3,11 @@ AI-deck pinhole (`sitl.camera`) from any camera pose inside the room, as a 160×
 grey image (float32 radiance; 1.0 = a white surface in full light at unit exposure), which
 `CameraModel.capture` turns into the sensor's 8-bit frame.
 
-opencv + numpy on one core, no GPU, no display: about 0.5 ms a frame (`sitl.render_bench`).
+opencv + numpy on one core, no GPU, no display: about 0.4 ms a frame while the subject
+holds still, 0.5 ms while it moves (`sitl.render_bench`). What depends on the room or the
+body but not on the camera is prepared once per Room and per Body object (found by
+identity; `sitl.subject.body` gives the same object for an unchanged pose), so a frame
+costs only its camera-dependent work; the output is the same as without the caches.
 
 Projection: world → optical frame (z forward, x right, y down) → pinhole pixels. Everything
 is clipped at the near plane z = NEAR_M before projecting, so a primitive partly behind the
@@ -39,7 +43,9 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Generic, TypeVar
 
 import cv2
 import numpy as np
@@ -71,6 +77,7 @@ _BOX_FACES = np.array([(4, 5, 7, 6), (2, 3, 7, 6), (1, 3, 7, 5), (0, 1, 3, 2), (
                        (0, 2, 6, 4)])
 _CIRCLE = np.linspace(0.0, 2.0 * math.pi, _ELLIPSE_POINTS, endpoint=False)
 _COS, _SIN = np.cos(_CIRCLE), np.sin(_CIRCLE)
+_Prepared = TypeVar("_Prepared")
 
 
 def grey(rgb: RGB) -> float:
@@ -145,20 +152,28 @@ def _room(room: Room) -> _RoomDraw:
     return _RoomDraw(np.array(corners), tuple(textures), np.array(bases))
 
 
-# The last rooms drawn, by identity: hashing and comparing a Room by value for the
-# lru_cache costs more than drawing a wall. Holding the Room keeps its id unique.
-_ROOMS_BY_ID: dict[int, tuple[Room, _RoomDraw]] = {}
+class _ByIdentity(Generic[_Prepared]):
+    """What `prepare` made of the last few argument tuples, found again by the arguments'
+    identity: hashing and comparing a Room or a Body by value costs more than drawing it.
+    Each entry holds its arguments, which keeps their ids unique."""
+
+    def __init__(self, prepare: Callable[..., _Prepared], size: int = 32) -> None:
+        self._prepare, self._size = prepare, size
+        self._entries: dict[tuple[int, ...], tuple[tuple[object, ...], _Prepared]] = {}
+
+    def __call__(self, *args: object) -> _Prepared:
+        key = tuple(map(id, args))
+        hit = self._entries.get(key)
+        if hit is not None:
+            return hit[1]
+        if len(self._entries) >= self._size:
+            self._entries.clear()
+        prepared = self._prepare(*args)
+        self._entries[key] = (args, prepared)
+        return prepared
 
 
-def _room_draw(room: Room) -> _RoomDraw:
-    hit = _ROOMS_BY_ID.get(id(room))
-    if hit is not None and hit[0] is room:
-        return hit[1]
-    if len(_ROOMS_BY_ID) >= 32:
-        _ROOMS_BY_ID.clear()
-    prepared = _room(room)
-    _ROOMS_BY_ID[id(room)] = (room, prepared)
-    return prepared
+_room_draw = _ByIdentity(_room)
 
 
 def _shade(room: Room, cos_light: np.ndarray | float) -> np.ndarray | float:
@@ -308,17 +323,20 @@ def _draw_head(out: np.ndarray, e: _Ellipsoids, light_cam: np.ndarray, room: Roo
     f, cx, cy = cfg.focal_px, cfg.cx_px, cfg.cy_px
     c, shapes, m = e.centres, e.shapes, e.unit
     # Image bounding boxes from the dual conic K (S − c cᵀ) Kᵀ: image ellipse centre mu
-    # and shape E, half-extents √E00, √E11 (normalised image coordinates).
-    z = c[:, 2]
-    w = z * z - shapes[:, 2, 2]
-    mu = (z[:, None] * c[:, :2] - shapes[:, :2, 2]) / w[:, None]
-    half = np.sqrt(np.maximum((shapes[:, (0, 1), (0, 1)] - c[:, :2] ** 2) / w[:, None]
-                              + mu * mu, 0.0))
-    lo = ((mu - half) * f + (cx, cy)).min(axis=0).tolist()
-    hi = ((mu + half) * f + (cx, cy)).max(axis=0).tolist()
+    # and shape E, half-extents √E00, √E11 (normalised image coordinates). Plain floats:
+    # for two ellipsoids Python beats numpy.
+    lo_u = lo_v = math.inf
+    hi_u = hi_v = -math.inf
+    for (x, y, z), s in zip(c.tolist(), shapes.tolist()):
+        w = z * z - s[2][2]
+        mu_x, mu_y = (z * x - s[0][2]) / w, (z * y - s[1][2]) / w
+        half_x = math.sqrt(max((s[0][0] - x * x) / w + mu_x * mu_x, 0.0))
+        half_y = math.sqrt(max((s[1][1] - y * y) / w + mu_y * mu_y, 0.0))
+        lo_u, hi_u = min(lo_u, (mu_x - half_x) * f + cx), max(hi_u, (mu_x + half_x) * f + cx)
+        lo_v, hi_v = min(lo_v, (mu_y - half_y) * f + cy), max(hi_v, (mu_y + half_y) * f + cy)
     h_img, w_img = out.shape
-    x0, x1 = max(0, math.floor(lo[0])), min(w_img, math.ceil(hi[0]) + 1)
-    y0, y1 = max(0, math.floor(lo[1])), min(h_img, math.ceil(hi[1]) + 1)
+    x0, x1 = max(0, math.floor(lo_u)), min(w_img, math.ceil(hi_u) + 1)
+    y0, y1 = max(0, math.floor(lo_v)), min(h_img, math.ceil(hi_v) + 1)
     if x0 >= x1 or y0 >= y1:
         return
     # In unit-sphere coordinates the camera is at o and the ray of direction d (z = 1, so
@@ -345,93 +363,191 @@ def _draw_head(out: np.ndarray, e: _Ellipsoids, light_cam: np.ndarray, room: Roo
     np.copyto(out[y0:y1, x0:x1], best.reshape(size), where=np.isfinite(best_depth).reshape(size))
 
 
+@dataclass(frozen=True, slots=True)
+class _Capsules:
+    """A body's n capsules, camera-independent (world): ends (2n, 3; a in rows < n, b in
+    rows ≥ n) and their radii (2n,), axes b − a (n, 3) and their squared lengths (n,),
+    midpoints (n, 3), grey albedo (n,), and whether an end lies inside an ellipsoid (n,
+    bool; such a capsule, the neck, sorts just behind the head)."""
+
+    ends: np.ndarray
+    radii: np.ndarray
+    axes: np.ndarray
+    axes_sq: np.ndarray
+    mids: np.ndarray
+    albedo: np.ndarray
+    attached: np.ndarray
+
+
+@dataclass(frozen=True, slots=True)
+class _Heads:
+    """A body's N ellipsoids, camera-independent (world): centres (N, 3, and as tuples),
+    axes (N, 3, 3; world ← own), radii (N, 3), grey albedo (N,), and a distance from each
+    centre beyond which no point is inside it (m, a little over the largest semi-axis)."""
+
+    centres: np.ndarray
+    centre_tuples: tuple[tuple[float, float, float], ...]
+    axes: np.ndarray
+    radii: np.ndarray
+    albedo: np.ndarray
+    reach: tuple[float, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class _Boxes:
+    """A body's M boxes, camera-independent (world): centres (M, 3, and as tuples), half
+    sizes twice over (M, 6: x, y, z, x, y, z), axes (M, 3, 3; world ← own), corners (M, 8,
+    3; `_BOX_SIGNS` order) and each face's radiance in the room's light (M lists of 6,
+    `_BOX_FACES` order)."""
+
+    centres: np.ndarray
+    centre_tuples: tuple[tuple[float, float, float], ...]
+    half_twice: np.ndarray
+    axes: np.ndarray
+    corners: np.ndarray
+    face_values: list[list[float]]
+
+
+@dataclass(frozen=True, slots=True)
+class _BodyDraw:
+    """What `_draw_body` needs of a body that does not depend on the camera, in one room's
+    light (world): made once per Body and Room, since `sitl.subject.body` gives the same
+    Body object for as long as the subject holds still. None for an absent kind."""
+
+    light: np.ndarray            # the room's light direction (3,)
+    capsules: _Capsules | None
+    heads: _Heads | None
+    boxes: _Boxes | None
+
+
+def _prepare_body(body: Body, room: Room) -> _BodyDraw:
+    """The `_BodyDraw` of a body in a room (the arrays `_draw_body` once built per frame)."""
+    light = np.array(room.light_direction)
+    caps, ell = body.capsules, body.ellipsoids
+    capsules = heads = boxes = None
+    n = len(caps)
+    if ell:
+        heads = _Heads(np.array([e.centre for e in ell]), tuple(e.centre for e in ell),
+                       np.array([quat_to_matrix(e.orientation) for e in ell]),
+                       np.array([e.radii for e in ell]), np.array([grey(e.rgb) for e in ell]),
+                       tuple(1.001 * max(e.radii) for e in ell))
+    if n:
+        ends = np.array([k.a for k in caps] + [k.b for k in caps])
+        radii = np.array([k.radius_a for k in caps] + [k.radius_b for k in caps])
+        attached = np.zeros(n, bool)
+        if ell:
+            inside = _inside(ends, heads).any(axis=0)
+            attached = inside[:n] | inside[n:]
+        axes = ends[n:] - ends[:n]
+        capsules = _Capsules(ends, radii, axes, (axes * axes).sum(axis=1),
+                             0.5 * (ends[:n] + ends[n:]), np.array([grey(k.rgb) for k in caps]),
+                             attached)
+    if body.boxes:
+        b_centres = np.array([o.centre for o in body.boxes])
+        b_half = 0.5 * np.array([o.size for o in body.boxes])
+        b_axes = np.array([quat_to_matrix(o.orientation) for o in body.boxes])
+        corners = (b_centres[:, None, :]
+                   + (_BOX_SIGNS * b_half[:, None, :]) @ b_axes.transpose(0, 2, 1))
+        light_own = light @ b_axes
+        face_values = (np.array([grey(o.rgb) for o in body.boxes])[:, None]
+                       * _shade(room, np.concatenate((light_own, -light_own), axis=1))).tolist()
+        boxes = _Boxes(b_centres, tuple(o.centre for o in body.boxes),
+                       np.concatenate((b_half, b_half), axis=1), b_axes, corners, face_values)
+    return _BodyDraw(light, capsules, heads, boxes)
+
+
+_body_draw = _ByIdentity(_prepare_body)
+
+
+def _inside(points: np.ndarray, heads: _Heads) -> np.ndarray:
+    """Whether world points (P, 3) lie inside each ellipsoid: (N, P) bool."""
+    return ((((points[None] - heads.centres[:, None]) @ heads.axes) / heads.radii[:, None, :])
+            ** 2).sum(axis=-1) < 1.0
+
+
 def _draw_body(out: np.ndarray, body: Body, room: Room, pose: CameraPose,
                cfg: CameraConfig) -> None:
     """Painter's algorithm over the body's primitives (see the module docstring)."""
+    prep = _body_draw(body, room)
     cam, rot = pose.position, pose.rotation
     cam_t = tuple(cam.tolist())
-    light = np.array(room.light_direction)
+    light = prep.light
     light_cam = light @ rot
     items: list[tuple[float, int, int]] = []   # (distance, kind, index), drawn far to near
-    caps, boxes, ell = body.capsules, body.boxes, body.ellipsoids
-    n = len(caps)
-    if n:
-        ends = np.array([k.a for k in caps] + [k.b for k in caps])  # a: rows < n, b: ≥ n
 
     # Ellipsoids (head, hair): one item, at the distance of the nearest centre.
-    if ell:
-        e_world = np.array([e.centre for e in ell])
-        e_axes = np.array([quat_to_matrix(e.orientation) for e in ell])  # world ← own
-        e_radii = np.array([e.radii for e in ell])
-        e_cam_axes = rot.T @ e_axes                                        # optical ← own
+    e = prep.heads
+    if e is not None:
+        e_cam_axes = rot.T @ e.axes                                        # optical ← own
         head = _Ellipsoids(
-            (e_world - cam) @ rot,
-            (e_cam_axes * e_radii[:, None, :] ** 2) @ e_cam_axes.transpose(0, 2, 1),
-            e_cam_axes.transpose(0, 2, 1) / e_radii[:, :, None],
-            np.array([grey(e.rgb) for e in ell]))
-        # Which points lie inside which ellipsoid: the camera, then the capsule ends.
-        probes = np.vstack((cam, ends)) if n else cam[None]
-        inside = ((((probes[None] - e_world[:, None]) @ e_axes) / e_radii[:, None, :]) ** 2
-                  ).sum(axis=-1) < 1.0                                    # (N, 1 + 2n)
-        camera_inside = bool(inside[:, 0].any())
-        head_dist = min(math.dist(cam_t, e.centre) for e in ell)
+            (e.centres - cam) @ rot,
+            (e_cam_axes * e.radii[:, None, :] ** 2) @ e_cam_axes.transpose(0, 2, 1),
+            e_cam_axes.transpose(0, 2, 1) / e.radii[:, :, None],
+            e.albedo)
+        dists = [math.dist(cam_t, c) for c in e.centre_tuples]
+        head_dist = min(dists)
+        # The exact test only where the camera may be inside: within an ellipsoid's
+        # largest semi-axis (and a margin for rounding) of its centre.
+        camera_inside = (any(d < r for d, r in zip(dists, e.reach))
+                         and bool(_inside(cam[None], e).any()))
         items.append((head_dist, 0, 0))
 
-    if n:
-        radii = np.array([k.radius_a for k in caps] + [k.radius_b for k in caps])
-        ends_cam = (ends - cam) @ rot
-        front = ends_cam[:, 2] - radii > NEAR_M
-        polys = _sphere_polygons(ends_cam, radii, front, cfg)
+    k = prep.capsules
+    if k is not None:
+        n = len(k.albedo)
+        ends_cam = (k.ends - cam) @ rot
+        front = ends_cam[:, 2] - k.radii > NEAR_M
+        polys = _sphere_polygons(ends_cam, k.radii, front, cfg)
         outlines = np.concatenate((polys[:n], polys[n:]), axis=1)   # both ends' points
         both_front = (front[:n] & front[n:]).tolist()
         # One shade per capsule, from its normal facing the camera (the direction to the
         # camera less its component along the axis).
-        axis = ends[n:] - ends[:n]
-        to_cam = cam - 0.5 * (ends[:n] + ends[n:])
-        normal = to_cam - ((to_cam * axis).sum(axis=1) / (axis * axis).sum(axis=1))[:, None] * axis
+        to_cam = cam - k.mids
+        normal = to_cam - ((to_cam * k.axes).sum(axis=1) / k.axes_sq)[:, None] * k.axes
+        normal_sq = (normal * normal).sum(axis=1)
+        to_cam_sq = (to_cam * to_cam).sum(axis=1)
         # Seen along its axis, a capsule shows the end cap, which faces the camera.
-        normal = np.where((normal * normal).sum(axis=1, keepdims=True) > 1e-12, normal, to_cam)
-        cos_l = normal @ light / np.sqrt((normal * normal).sum(axis=1))
-        cap_value = (np.array([grey(k.rgb) for k in caps]) * _shade(room, cos_l)).tolist()
-        cap_dist = np.sqrt((to_cam * to_cam).sum(axis=1))
-        if ell:
+        along = ~(normal_sq > 1e-12)    # NaN too: a capsule of zero length
+        if along.any():
+            normal = np.where(along[:, None], to_cam, normal)
+            normal_sq = np.where(along, to_cam_sq, normal_sq)
+        cos_l = normal @ light / np.sqrt(normal_sq)
+        cap_value = (k.albedo * _shade(room, cos_l)).tolist()
+        cap_dist = np.sqrt(to_cam_sq)
+        if e is not None:
             # A capsule ending inside an ellipsoid (the neck in the head) sorts just
             # behind the head.
-            attached = inside[:, 1:].any(axis=0)
-            cap_dist = np.where(attached[:n] | attached[n:], head_dist + 1e-6, cap_dist)
+            cap_dist = np.where(k.attached, head_dist + 1e-6, cap_dist)
         items += [(d, 1, i) for i, d in enumerate(cap_dist.tolist())]
 
     # Boxes: corners, and each face seen when the camera is beyond its plane.
-    if boxes:
-        b_centres = np.array([o.centre for o in boxes])
-        b_half = 0.5 * np.array([o.size for o in boxes])
-        b_axes = np.array([quat_to_matrix(o.orientation) for o in boxes])   # world ← own
-        corners = (b_centres[:, None, :]
-                   + (_BOX_SIGNS * b_half[:, None, :]) @ b_axes.transpose(0, 2, 1))
-        corners_cam = (corners - cam) @ rot
+    b = prep.boxes
+    if b is not None:
+        corners_cam = (b.corners - cam) @ rot
         in_front = corners_cam[:, :, 2:] > NEAR_M
         box_front = in_front.all(axis=(1, 2)).tolist()
-        faces = np.ascontiguousarray(
-            _fixed(_pixels(np.where(in_front, corners_cam, 1.0), cfg))[:, _BOX_FACES])
-        cam_own = ((cam - b_centres)[:, None, :] @ b_axes)[:, 0]
-        # Faces +x, +y, +z, −x, −y, −z, as in _BOX_FACES.
-        visible = np.concatenate((cam_own > b_half, cam_own < -b_half), axis=1).tolist()
-        light_own = light @ b_axes
-        face_value = (np.array([grey(o.rgb) for o in boxes])[:, None]
-                      * _shade(room, np.concatenate((light_own, -light_own), axis=1))).tolist()
-        items += [(math.dist(cam_t, o.centre), 2, i) for i, o in enumerate(boxes)]
+        # Corners behind the near plane get finite garbage: such boxes are not drawn by face.
+        projectable = corners_cam if all(box_front) else np.where(in_front, corners_cam, 1.0)
+        # Contiguous: OpenCV takes each face's (4, 2) vertices only from contiguous memory,
+        # which the fancy index does not promise.
+        faces = np.ascontiguousarray(_fixed(_pixels(projectable, cfg))[:, _BOX_FACES])
+        cam_own = ((cam - b.centres)[:, None, :] @ b.axes)[:, 0]
+        # Faces +x, +y, +z, −x, −y, −z, as in _BOX_FACES: −x > h is x < −h.
+        visible = (np.concatenate((cam_own, -cam_own), axis=1) > b.half_twice).tolist()
+        items += [(math.dist(cam_t, c), 2, i) for i, c in enumerate(b.centre_tuples)]
 
     items.sort(reverse=True)
     for _, kind, i in items:
         if kind == 0:
             if camera_inside:
                 continue  # inside the head: nothing of it is seen from within
-            if (head.centres[:, 2] - np.sqrt(head.shapes[:, 2, 2]) > NEAR_M).all():
+            if all(z - math.sqrt(s) > NEAR_M
+                   for z, s in zip(head.centres[:, 2].tolist(), head.shapes[:, 2, 2].tolist())):
                 _draw_head(out, head, light_cam, room, cfg)
             else:
                 # Cut by the near plane: flat-shaded hulls, as if facing the camera.
-                for j in range(len(ell)):
-                    pts = ((_SPHERE_DIRS * e_radii[j]) @ e_axes[j].T + e_world[j] - cam) @ rot
+                for j in range(len(e.albedo)):
+                    pts = ((_SPHERE_DIRS * e.radii[j]) @ e.axes[j].T + e.centres[j] - cam) @ rot
                     _fill_clipped(out, pts, float(head.albedo[j] * _shade(room, -light_cam[2])),
                                   cfg)
         elif kind == 1:
@@ -439,16 +555,16 @@ def _draw_body(out: np.ndarray, body: Body, room: Room, pose: CameraPose,
                 cv2.fillConvexPoly(out, cv2.convexHull(outlines[i]), cap_value[i],
                                    cv2.LINE_8, _SHIFT)
             else:
-                pts = np.concatenate((ends_cam[i] + _SPHERE_DIRS * radii[i],
-                                      ends_cam[i + n] + _SPHERE_DIRS * radii[i + n]))
+                pts = np.concatenate((ends_cam[i] + _SPHERE_DIRS * k.radii[i],
+                                      ends_cam[i + n] + _SPHERE_DIRS * k.radii[i + n]))
                 _fill_clipped(out, pts, cap_value[i], cfg)
         elif box_front[i]:
             for face in range(6):
                 if visible[i][face]:
-                    cv2.fillConvexPoly(out, faces[i, face], face_value[i][face], cv2.LINE_8,
-                                       _SHIFT)
+                    cv2.fillConvexPoly(out, faces[i, face], b.face_values[i][face],
+                                       cv2.LINE_8, _SHIFT)
         else:
-            _fill_clipped(out, corners_cam[i], sum(face_value[i]) / 6.0, cfg)
+            _fill_clipped(out, corners_cam[i], sum(b.face_values[i]) / 6.0, cfg)
 
 
 def render(scene: Scene, pose: CameraPose, config: CameraConfig = DEFAULT_CAMERA) -> np.ndarray:

@@ -1,5 +1,7 @@
 """Renderer speed on one core: median ms per 160×160 frame for typical follow views, next
-to the 1 ms target and the GAP8's 20.8 ms per frame (REFERENCE §10: 48 frames/s).
+to the 1 ms target and the GAP8's 20.8 ms per frame (REFERENCE §10: 48 frames/s); also
+while the subject kneels (a new body every frame, so nothing of it is cached) and for the
+sensor (`CameraModel.capture`) on the rendered frames.
 
     python -m sitl.render_bench [--frames N] [--png-dir DIR]
 """
@@ -9,8 +11,10 @@ from __future__ import annotations
 import argparse
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -56,33 +60,67 @@ def follow_view(distance_m: float, *, subject_id: int = 2, yaw_offset_rad: float
     return Scene(0.0, room, spec, pose, b), camera_pose(drone, q, config)
 
 
+def _jittered_views(distance_m: float, frames: int, rng: np.random.Generator,
+                    config: CameraConfig) -> list[tuple[Scene, CameraPose]]:
+    """`frames` follow views whose drone attitude jitters a little (±3° yaw, pitch, roll),
+    as in flight, so that no frame repeats the last."""
+    jitter = rng.uniform(-math.radians(3.0), math.radians(3.0), (frames, 3))
+    return [follow_view(distance_m, yaw_offset_rad=j[0], pitch_rad=j[1], roll_rad=j[2],
+                        config=config) for j in jitter]
+
+
+def _row(view: str, run: Callable[[Any], object], items: list[Any]) -> BenchRow:
+    """Median and p90 ms of `run(item)` over `items`, after a warm-up on the first ten
+    (caches, texture generation)."""
+    for item in items[:10]:
+        run(item)
+    times = []
+    for item in items:
+        t0 = time.perf_counter_ns()
+        run(item)
+        times.append((time.perf_counter_ns() - t0) / 1e6)
+    return BenchRow(view, len(items), float(np.median(times)), float(np.percentile(times, 90)))
+
+
 def bench(frames: int = 300, seed: int = 0,
           config: CameraConfig = DEFAULT_CAMERA) -> list[BenchRow]:
-    """Time `render` alone on one OpenCV thread for follow views at 1.5 m and 6 m. Each
-    frame jitters the drone attitude a little (±3° yaw, pitch, roll; from `seed`), as in
-    flight, so that no frame repeats the last."""
+    """Time `render` alone on one OpenCV thread for follow views at 1.5 m and 6 m, the
+    subject standing (one Body for all frames, as in flight), each frame's attitude
+    jittered (from `seed`)."""
     cv2.setNumThreads(1)
     rng = np.random.default_rng(seed)
-    rows = []
-    for distance in (1.5, 6.0):
-        jitter = rng.uniform(-math.radians(3.0), math.radians(3.0), (frames, 3))
-        views = [follow_view(distance, yaw_offset_rad=j[0], pitch_rad=j[1], roll_rad=j[2],
-                             config=config) for j in jitter]
-        for scene, pose in views[:10]:   # warm-up: caches, texture generation
-            render(scene, pose, config)
-        times = []
-        for scene, pose in views:
-            t0 = time.perf_counter_ns()
-            render(scene, pose, config)
-            times.append((time.perf_counter_ns() - t0) / 1e6)
-        rows.append(BenchRow(f"follow at {distance:g} m", frames, float(np.median(times)),
-                             float(np.percentile(times, 90))))
-    return rows
+    return [_row(f"follow at {distance:g} m", lambda view: render(*view, config),
+                 _jittered_views(distance, frames, rng, config)) for distance in (1.5, 6.0)]
+
+
+def kneeling_row(frames: int = 300, seed: int = 0,
+                 config: CameraConfig = DEFAULT_CAMERA) -> BenchRow:
+    """`render` at 1.5 m while the subject kneels, a new posture (and Body) every frame."""
+    cv2.setNumThreads(1)
+    spec = builtin_subject(2)
+    views = []
+    for i, (scene, pose) in enumerate(_jittered_views(1.5, frames, np.random.default_rng(seed),
+                                                      config)):
+        kneel = SubjectPose(scene.pose.x_m, scene.pose.y_m, scene.pose.yaw_rad,
+                            (i + 1) / frames)
+        views.append((Scene(0.0, scene.room, spec, kneel, body(spec, kneel)), pose))
+    return _row("follow at 1.5 m, kneeling", lambda view: render(*view, config), views)
+
+
+def capture_row(frames: int = 300, seed: int = 0,
+                config: CameraConfig = DEFAULT_CAMERA) -> BenchRow:
+    """`CameraModel.capture` alone on one OpenCV thread, of follow frames at 1.5 m."""
+    cv2.setNumThreads(1)
+    rng = np.random.default_rng(seed)
+    images = [render(*view, config) for view in _jittered_views(1.5, frames, rng, config)]
+    camera = CameraModel(config)
+    return _row("sensor capture, follow at 1.5 m", lambda image: camera.capture(image, rng),
+                images)
 
 
 def table(rows: list[BenchRow]) -> str:
     """The benchmark as a Markdown table."""
-    lines = ["| view | frames | renderer ms/frame (median) | p90 | target | GAP8 ms/frame |",
+    lines = ["| view | frames | ms/frame (median) | p90 | target | GAP8 ms/frame |",
              "|---|---|---|---|---|---|"]
     lines += [f"| {r.view} | {r.frames} | {r.median_ms:.3f} | {r.p90_ms:.3f} | "
               f"≤ {TARGET_MS:g} | {GAP8_MS:g} |" for r in rows]
@@ -108,7 +146,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--frames", type=int, default=300)
     parser.add_argument("--png-dir", type=Path, help="also write example frames here")
     args = parser.parse_args(argv)
-    print(table(bench(args.frames)))
+    print(table([*bench(args.frames), kneeling_row(args.frames), capture_row(args.frames)]))
     if args.png_dir:
         for path in save_examples(args.png_dir):
             print(f"wrote {path}")

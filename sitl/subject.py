@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import functools
 import math
+import struct
 from dataclasses import dataclass
 
 from sitl.rotation import quat_to_matrix
@@ -364,9 +365,35 @@ def _local_body(spec: SubjectSpec, posture: float) -> _LocalBody:
     return _LocalBody(ellipsoids, tuple(boxes), tuple(capsules), head_z)
 
 
+# The bodies posed last, by the spec's identity (hashing a spec by value costs more than
+# the lookup saves; each entry holds its spec, which keeps the id unique) and the pose's
+# exact bits (float equality would take −0.0 for 0.0): a subject holding still gets the
+# same Body object frame after frame, which is what the renderer's per-body cache keys on.
+_POSE_BITS = struct.Struct("4d")
+_POSED: dict[tuple[int, bytes], tuple[SubjectSpec, Body]] = {}
+_POSED_MAX = 64
+
+
 def body(spec: SubjectSpec, pose: SubjectPose) -> Body:
     """The subject's body posed in world: local geometry for the posture, turned by the
-    facing yaw about the vertical and moved to the floor position."""
+    facing yaw about the vertical and moved to the floor position. The same spec object
+    and pose give the same (immutable) Body object while it is among the last few posed."""
+    fields = (pose.x_m, pose.y_m, pose.yaw_rad, pose.posture)
+    if not all(type(v) is float for v in fields):
+        return _pose_body(spec, pose)   # the key is a float's bits: 0 would pass for 0.0
+    key = (id(spec), _POSE_BITS.pack(*fields))
+    hit = _POSED.get(key)
+    if hit is not None:
+        return hit[1]
+    if len(_POSED) >= _POSED_MAX:
+        _POSED.clear()
+    posed = _pose_body(spec, pose)
+    _POSED[key] = (spec, posed)
+    return posed
+
+
+def _pose_body(spec: SubjectSpec, pose: SubjectPose) -> Body:
+    """`body`, computed."""
     local = _local_body(spec, pose.posture)
     c, s = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
     qw, qz = math.cos(pose.yaw_rad / 2), math.sin(pose.yaw_rad / 2)

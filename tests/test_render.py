@@ -3,6 +3,7 @@ occlusion, clipping, the room seen from anywhere, and the sensor's noise, vignet
 exposure."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -11,9 +12,10 @@ from sitl.camera import CameraConfig, CameraModel, camera_pose, project, window
 from sitl.config import ConfigError, from_dict
 from sitl.render import grey, render, surface_pattern
 from sitl.render_bench import follow_view
+from sitl.behaviour import builtin_behaviour
 from sitl.room import Room, SurfaceLook
 from sitl.rotation import quat_from_euler
-from sitl.scene import Scene
+from sitl.scene import Scene, scene_at
 from sitl.subject import (
     Body,
     Box,
@@ -22,6 +24,7 @@ from sitl.subject import (
     SubjectPose,
     body,
     builtin_subject,
+    head_pose,
 )
 
 LEVEL = (1.0, 0.0, 0.0, 0.0)
@@ -235,6 +238,42 @@ def test_camera_inside_the_head_draws_no_head():
     assert np.array_equal(render(scene, pose), render(_scene(no_head), pose))
 
 
+# ---- caches: the frames a from-scratch render gives ------------------------------------------
+
+def _from_scratch(scene: Scene) -> Scene:
+    """The same scene built anew: an equal but distinct spec, so `body` poses it afresh,
+    and an equal but distinct Room, so nothing the renderer keeps by identity applies."""
+    twin = replace(scene.subject)
+    return Scene(scene.t_rel_s, replace(scene.room), twin, scene.pose, body(twin, scene.pose))
+
+
+def test_kneeling_subject_renders_as_from_scratch_through_every_cache():
+    # Stand, kneel (a new body every frame), hold, and back to times already seen, while the
+    # camera moves each frame: whatever the caches keep must follow the pose.
+    room, kneel = Room(), builtin_behaviour("kneel")
+    times = [5.9, 5.95, 6.0, 6.2, 6.4, 6.6, 6.8, 7.0, 7.5, 6.4, 5.9, 6.4, 8.0]
+    frames = []
+    for i, t in enumerate(times):
+        scene = scene_at(room, SPEC, kneel, t)
+        assert scene.head_position == head_pose(SPEC, scene.pose)[0]
+        pose = camera_pose((4.2 + 0.05 * i, 0.1 * math.sin(i), 0.4 + 0.08 * i),
+                           quat_from_euler(0.02 * i, -0.15 + 0.02 * i, 0.03 * i))
+        frame = render(scene, pose)
+        assert np.array_equal(frame, render(_from_scratch(scene), pose)), t
+        frames.append(frame)
+    assert not np.array_equal(frames[0], frames[7])   # kneeling shows
+
+
+def test_a_held_still_body_renders_as_from_scratch_from_any_camera_and_room():
+    scene = scene_at(Room(), SPEC, builtin_behaviour("stand"), 1.0)
+    lit_elsewhere = Room(light_direction=(-0.6, 0.0, 0.8), ambient=0.3)
+    for room in (scene.room, lit_elsewhere, scene.room):
+        held = Scene(scene.t_rel_s, room, SPEC, scene.pose, scene.body)
+        for distance, yaw in ((1.5, 0.0), (3.0, 0.3), (0.4, -0.2), (1.5, 0.0)):
+            pose = camera_pose((6.0 - distance, 0.2, 1.5), quat_from_euler(0.0, 0.1, yaw))
+            assert np.array_equal(render(held, pose), render(_from_scratch(held), pose))
+
+
 # ---- the room from anywhere -----------------------------------------------------------------
 
 GREYS = (0.1, 0.25, 0.4, 0.55, 0.7, 0.85)   # floor, ceiling, walls x_min, x_max, y_min, y_max
@@ -333,6 +372,23 @@ def test_capture_is_deterministic_for_a_seed():
     assert not np.array_equal(a, cam.capture(img, np.random.default_rng(6)))
     assert a.dtype == np.uint8 and a.shape == (160, 160)
     assert np.array_equal(img, render(scene, pose))              # the renderer draws no noise
+
+
+@pytest.mark.parametrize("cfg", [CameraConfig(), CameraConfig(**CLEAN),
+                                 CameraConfig(motion_blur_px=2.0, blur_sigma_px=0.0)])
+def test_capture_leaves_its_input_alone_and_takes_float64_as_float32(cfg):
+    img = render(*follow_view(2.0))
+    kept = img.copy()
+    cam = CameraModel(cfg)
+    frame = cam.capture(img, np.random.default_rng(3))
+    assert np.array_equal(img, kept)
+    assert np.array_equal(frame, cam.capture(img.astype(np.float64), np.random.default_rng(3)))
+    view = np.zeros((160, 320), np.float32)[:, ::2]
+    view[:] = img
+    subclassed = img.copy().view(np.memmap)   # np.asarray makes a new view of it
+    for other in (view, subclassed):
+        assert np.array_equal(frame, cam.capture(other, np.random.default_rng(3)))
+        assert np.array_equal(other, img)
 
 
 def test_motion_blur_smears_along_its_direction():

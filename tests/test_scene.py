@@ -3,6 +3,7 @@
 import itertools
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -156,6 +157,23 @@ def test_yaw_turns_the_whole_body_about_the_floor_point():
     # Left is +y when facing +x, −y when facing −x.
     left = {k.name: k for k in facing_back.capsules}["thigh_l"]
     assert left.a[1] < 0
+
+
+def test_an_unchanged_pose_gives_the_same_body_object_and_a_new_pose_a_new_body():
+    spec = builtin_subject(2)
+    first = body(spec, SubjectPose(6.0, 0.0, math.pi, 0.0))
+    assert body(spec, SubjectPose(6.0, 0.0, math.pi, 0.0)) is first   # equal, not the same
+    twin = replace(spec)    # an equal spec object poses afresh: the same values
+    assert body(twin, SubjectPose(6.0, 0.0, math.pi, 0.0)) == first
+    for pose in (SubjectPose(6.0, 0.0, math.pi, 0.5), SubjectPose(6.0, 1e-9, math.pi, 0.0),
+                 SubjectPose(6.0, 0.0, math.pi - 1e-9, 0.0)):
+        moved = body(spec, pose)
+        assert moved != first and moved == body(twin, pose)
+    # Exact, not equal, floats: the yaw (the facing truth) keeps the sign of its zero, and
+    # a pose typed with ints keeps them in the head position.
+    assert math.copysign(1.0, body(spec, SubjectPose(6.0, 0.0, -0.0, 0.0)).head_yaw) == -1.0
+    assert math.copysign(1.0, body(spec, SubjectPose(6.0, 0.0, 0.0, 0.0)).head_yaw) == 1.0
+    assert type(body(spec, SubjectPose(6, 0, 0, 0.0)).head_position[0]) is int
 
 
 def test_bad_subject_values_are_rejected():
