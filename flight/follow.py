@@ -92,10 +92,20 @@ class _ConstantVelocity:
             kf = self.kf
             (x0,), (x1,) = kf.x.tolist()
             (p00, p01), (p10, p11) = kf.P.tolist()
-            x0, x1, p00, p01, p10, p11 = self._predicted(dt, x0, x1, p00, p01, p10, p11)
-            kf.x = np.array([[x0], [x1]])
-            kf.P = np.array([[p00, p01], [p10, p11]])
+            self._store(*self._predicted(dt, x0, x1, p00, p01, p10, p11))
         self.t_ns = max(self.t_ns, t_ns)
+
+    def _store(self, x0: float, x1: float, p00: float, p01: float, p10: float,
+               p11: float) -> None:
+        """x and P into filterpy's arrays, in place (two new 2×2 arrays per update cost
+        more than the update's arithmetic)."""
+        x, p = self.kf.x, self.kf.P
+        x[0, 0] = x0
+        x[1, 0] = x1
+        p[0, 0] = p00
+        p[0, 1] = p01
+        p[1, 0] = p10
+        p[1, 1] = p11
 
     def _predicted(self, dt: float, x0: float, x1: float, p00: float, p01: float, p10: float,
                    p11: float) -> tuple[float, float, float, float, float, float]:
@@ -134,9 +144,8 @@ class _ConstantVelocity:
         keep = 1.0 - k0
         a00, a01 = keep * p00, keep * p01          # (I − K H) P
         a10, a11 = p10 - k1 * p00, p11 - k1 * p01
-        kf.x = np.array([[x0], [x1]])
-        kf.P = np.array([[a00 * keep + r * k0 * k0, a01 - a00 * k1 + r * k0 * k1],
-                         [a10 * keep + r * k1 * k0, a11 - a10 * k1 + r * k1 * k1]])
+        self._store(x0, x1, a00 * keep + r * k0 * k0, a01 - a00 * k1 + r * k0 * k1,
+                    a10 * keep + r * k1 * k0, a11 - a10 * k1 + r * k1 * k1)
 
     def value_at(self, t_ns: int) -> tuple[float, float]:
         """(position, velocity) extrapolated to ``t_ns`` without changing the filter."""
@@ -147,6 +156,7 @@ class _ConstantVelocity:
 class Follower:
     def __init__(self, config: FollowConfig = FollowConfig()) -> None:
         self.config = config
+        self._history_ns = round(config.history_s * 1e9)
         self._history_t: list[int] = []
         self._history: list[StateEstimate] = []
         self._axes = [_ConstantVelocity(r, q, angle=(i == 3)) for i, (r, q) in
@@ -158,7 +168,7 @@ class Follower:
         """Keep the estimate for capture-time lookups (call at the estimator's rate)."""
         self._history_t.append(state.t_ns)
         self._history.append(state)
-        horizon = state.t_ns - round(self.config.history_s * 1e9)
+        horizon = state.t_ns - self._history_ns
         drop = bisect.bisect_left(self._history_t, horizon)
         if drop > 64:  # trim in batches: lists shift cheaply, but not every call
             del self._history_t[:drop]

@@ -83,8 +83,11 @@ class Channel:
         self._writer = writer
 
     def send(self, kind: int, t_ns: int, payload: bytes = b"") -> None:
+        self._write(_message(kind, t_ns, payload))
+
+    def _write(self, data: bytes) -> None:
         try:
-            self._writer.write(_HEADER.pack(kind, len(payload), t_ns) + payload)
+            self._writer.write(data)
             self._writer.flush()
         except (BrokenPipeError, ConnectionError, ValueError) as exc:
             raise ChannelClosed(str(exc)) from None
@@ -111,14 +114,21 @@ class Channel:
     def send_reset(self, config: NodeConfig) -> None:
         self.send(RESET, 0, json.dumps(asdict(config)).encode())
 
-    def send_frame(self, t_ns: int, seq: int, frame: np.ndarray) -> None:
+    def send_frame(self, t_ns: int, seq: int, frame: np.ndarray, link: bytes = b"") -> None:
+        """A FRAME, preceded by a LINK message with ``link`` if given: the link bytes that
+        arrived before the frame, in the same write (one wake-up of the reader, not two)."""
         rows, cols = frame.shape
-        self.send(FRAME, t_ns, _FRAME_HEADER.pack(seq, rows, cols)
-                  + np.ascontiguousarray(frame, np.uint8).tobytes())
+        pixels = _FRAME_HEADER.pack(seq, rows, cols) + np.ascontiguousarray(frame, np.uint8).tobytes()
+        self._write((_message(LINK, t_ns, link) if link else b"")
+                    + _message(FRAME, t_ns, pixels))
 
     def send_output(self, t_ns: int, accepted: bool, writes: list[tuple[int, bytes]]) -> None:
         self.send(OUTPUT, t_ns, bytes([accepted]) + b"".join(
             _WRITE_HEADER.pack(t, len(data)) + data for t, data in writes))
+
+
+def _message(kind: int, t_ns: int, payload: bytes) -> bytes:
+    return _HEADER.pack(kind, len(payload), t_ns) + payload
 
 
 def decode_frame(payload: bytes) -> tuple[int, np.ndarray]:

@@ -3,8 +3,8 @@ the simulated UART.
 
 :class:`NodeProcess` starts ``perception node --lockstep`` and keeps it across flights
 (a campaign's worker reuses one; the model is loaded once per model). :class:`Gap8Bridge`
-is one flight's connection: before each camera frame it forwards the bytes that arrived at
-the GAP8's end of the wire (with their arrival time), then the frame; the node's answer is
+is one flight's connection: with each camera frame it forwards the bytes that arrived at
+the GAP8's end of the wire since the last one, then the frame; the node's answer is
 read only when simulated time reaches the frame's inference end (capture + the node's
 latency), so the physics and the STM32 app run on while the node computes — on another core.
 The writes the answer carries go onto the wire when they are due, at the world's 1 kHz tick
@@ -144,25 +144,26 @@ class Gap8Bridge:
         self.failure: str | None = None      # why the node stopped, if it did
         self._answer_due: deque[int] = deque()
         self._writes: list[tuple[int, bytes]] = []
+        self._link_pending = bytearray()
 
     @property
     def up(self) -> bool:
         return self.failure is None
 
-    def link(self, t_ns: int, data: bytes) -> None:
-        """Bytes that arrived at the GAP8's UART by ``t_ns``."""
+    def link(self, data: bytes) -> None:
+        """Bytes that arrived at the GAP8's UART. They go to the node with the next frame:
+        the app uses them (the STATE's pitch) only when a frame comes, and one message
+        per frame instead of one per link read halves the processes' wake-ups."""
         if data and self.up:
-            try:
-                self.node.channel.send(ch.LINK, t_ns, data)
-            except ch.ChannelClosed:
-                self._died()
+            self._link_pending += data
 
     def frame(self, t_ns: int, seq: int, frame: np.ndarray) -> None:
         """A camera frame captured at ``t_ns``."""
         if not self.up:
             return
+        link, self._link_pending = bytes(self._link_pending), bytearray()
         try:
-            self.node.channel.send_frame(t_ns, seq, frame)
+            self.node.channel.send_frame(t_ns, seq, frame, link)
         except ch.ChannelClosed:
             self._died()
             return

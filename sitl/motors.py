@@ -72,8 +72,8 @@ class Motors:
         # the drag torque, opposite to the rotor's spin.
         self.yaw_arm_m: tuple[float, float, float, float] = tuple(  # type: ignore[assignment]
             -s * params.torque_per_thrust_m for s in SPIN_CCW)
-        self._pwm = [0, 0, 0, 0]
-        self._target = [0.0, 0.0, 0.0, 0.0]
+        self._pwm: tuple[int, ...] = (0, 0, 0, 0)     # the command the targets are for
+        self._target = (0.0, 0.0, 0.0, 0.0)            # steady thrust of that command (N)
         self._thrust = [0.0, 0.0, 0.0, 0.0]
 
     def steady_thrust(self, pwm: float) -> float:
@@ -104,32 +104,33 @@ class Motors:
 
     def reset(self, pwm: Sequence[int] = (0, 0, 0, 0)) -> None:
         """Put every motor at the steady state of ``pwm`` at once (e.g. start in hover)."""
-        for i in range(4):
-            self._pwm[i] = pwm[i]
-            self._target[i] = self._thrust[i] = self.steady_thrust(pwm[i])
+        self._pwm = tuple(pwm)
+        self._target = tuple(self.steady_thrust(p) for p in pwm)
+        self._thrust = list(self._target)
 
     def step(self, pwm: Sequence[int]) -> list[float]:
         """Advance dt with PWM M1..M4 held; return the thrusts (N) at the end of the step.
 
         The returned list is the motors' own state: read it, do not keep or change it.
         """
-        # Hot path (1 kHz): the thrust curve is inlined and only evaluated when a
-        # command changes; everything is bound to locals.
-        last_pwm, target, thrust = self._pwm, self._target, self._thrust
-        a, b, c = self._curve
+        # Hot path (1 kHz), unrolled over the four motors: the thrust curve is only
+        # evaluated when the command changes (every other step at the 500 Hz mixer).
+        if pwm != self._pwm:
+            self._pwm = tuple(pwm)
+            steady = self.steady_thrust
+            self._target = (steady(pwm[0]), steady(pwm[1]), steady(pwm[2]), steady(pwm[3]))
+        f1, f2, f3, f4 = self._target
+        thrust = self._thrust
+        t1, t2, t3, t4 = thrust
         up, down = self._decay_up, self._decay_down
-        for i in range(4):
-            p = pwm[i]
-            if p != last_pwm[i]:
-                last_pwm[i] = p
-                if p <= 0:
-                    target[i] = 0.0
-                else:
-                    q = min(p, PWM_MAX)
-                    target[i] = (a * q + b) * q + c
-            f, t = target[i], thrust[i]
-            if t != f:
-                # Converges to exactly f after a few hundred steps, after which the
-                # thrust stops changing and the airframe stops writing it to JSBSim.
-                thrust[i] = f + (t - f) * (up if f > t else down)
+        # A thrust converges to exactly its target after a few hundred steps, after which
+        # it stops changing and the airframe stops writing it to JSBSim.
+        if t1 != f1:
+            thrust[0] = f1 + (t1 - f1) * (up if f1 > t1 else down)
+        if t2 != f2:
+            thrust[1] = f2 + (t2 - f2) * (up if f2 > t2 else down)
+        if t3 != f3:
+            thrust[2] = f3 + (t3 - f3) * (up if f3 > t3 else down)
+        if t4 != f4:
+            thrust[3] = f4 + (t4 - f4) * (up if f4 > t4 else down)
         return thrust

@@ -47,9 +47,9 @@ class OracleGap8:
         """A camera frame captured at ``t_ns``: send what is due, start on this one.
         Returns the true base pose of this frame (for the log's /perception/truth)."""
         for capture_ns, seq, (x, y, z, phi) in self._pending:
-            self.endpoint.send(self.endpoint.mav.statefly_subject_pose_encode(
-                capture_ns // 1000, x, y, z, phi, math.nan, seq, INFERENCE_NS // 1000,
-                self.model, 1))
+            self.endpoint.send_values(
+                mavlink.MAVLink_statefly_subject_pose_message, capture_ns // 1000, x, y, z, phi,
+                math.nan, seq, INFERENCE_NS // 1000, self.model, 1)
             self.sent += 1
         pose = base_pose(truth, camera_offset, head, head_yaw)
         self._pending = [(t_ns, self._frame_seq, pose)]

@@ -50,16 +50,11 @@ class Stm32:
         #: Called with each subject pose the STM32 received, ``(capture_ns, x, y, z, phi)``
         #: (the world scores them against the truth at capture).
         self.on_pose: Callable[[int, float, float, float, float], None] | None = None
-
-    # The sensor samples are flight.messages readings already (sitl.sensors): no copies.
-    def imu(self, sample: ImuSample) -> None:
-        self.app.imu(sample)
-
-    def flow(self, sample: FlowSample) -> None:
-        self.app.flow(sample)
-
-    def range(self, sample: RangeSample) -> None:
-        self.app.range(sample)
+        # The sensor samples are flight.messages readings already (sitl.sensors), so they
+        # go to the app's own inputs as they are: no copy and no extra call per sample.
+        self.imu: Callable[[ImuSample], None] = self.app.imu
+        self.flow: Callable[[FlowSample], None] = self.app.flow
+        self.range: Callable[[RangeSample], None] = self.app.range
 
     def tick(self, t_ns: int) -> tuple[int, int, int, int]:
         return self.app.tick(t_ns).pwm

@@ -5,6 +5,12 @@ Frames (DESIGN.md): ``world`` is right-handed, z up, x along the drone's initial
 origin on the floor below the take-off point; ``body`` is x forward, y left, z up.
 Vectors are plain float tuples: the 1 kHz loop does scalar arithmetic on them, which in
 Python is several times faster than on 3-element numpy arrays.
+
+Both records are values: nothing changes one after it is built. Like the messages of
+``flight.messages`` they are not *frozen* dataclasses all the same: a frozen dataclass
+sets each field through ``object.__setattr__``, which made a ``DroneTruth`` cost 1.6 µs
+to build instead of 0.3 µs and an ``Inertial`` (built every physics step) 0.34 µs
+instead of 0.15 µs.
 """
 
 from __future__ import annotations
@@ -15,7 +21,7 @@ Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class Inertial:
     """What an ideal IMU senses, in ``body``."""
 
@@ -23,7 +29,7 @@ class Inertial:
     specific_force: Vec3  # non-gravitational acceleration (m/s²); +9.81 on z at rest
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class DroneTruth:
     t_ns: int
     position: Vec3        # world (m)

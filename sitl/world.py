@@ -157,7 +157,7 @@ class World:
         self._camera_rng = rngs["perception"]
         self._frame_seq = 0
         self._truth_at_capture: dict[int, tuple[float, float, float, float]] = {}
-        self._abs_error_sum = np.zeros(4)
+        self._abs_error_sum = [0.0, 0.0, 0.0, 0.0]  # |error| of x, y, z, phi
         self._predictions_matched = 0
         self.pwm: tuple[int, int, int, int] = (0, 0, 0, 0)
         if pilot is None:
@@ -171,6 +171,9 @@ class World:
         self.taps: list[Callable[[str, object], None]] = []
         self._truth: DroneTruth | None = None
         self._imu_batch: list = []
+        self._imu_batch_size = scenario.log.imu_batch
+        self._head_t_ns = -1  # the tick that _head_pose describes
+        self._head_pose: tuple[Vec3, float] = ((0.0, 0.0, 0.0), 0.0)
         self._mission_phase = "idle"
         self._room_logged = False
         self._scene_pose = None
@@ -226,11 +229,21 @@ class World:
         return "oracle" if self.oracle is not None else "none"
 
     def truth(self) -> DroneTruth:
-        """The drone's truth at the current tick (computed once per tick)."""
+        """The drone's truth at the current tick (computed once per tick: the physics task
+        runs first in every tick, so the airframe is always at the clock's time)."""
         truth = self._truth
-        if truth is None or truth.t_ns != self.airframe.t_ns:
+        if truth is None or truth.t_ns != self.clock.now_ns:
             truth = self._truth = self.airframe.truth()
         return truth
+
+    def _head(self, t_ns: int) -> tuple[Vec3, float]:
+        """The subject's head centre (world, m) and facing yaw (rad) at ``t_ns``, computed
+        once per tick: the collision check, the truth log and the oracle's camera ask for
+        it at the same ticks."""
+        if t_ns != self._head_t_ns:
+            self._head_t_ns = t_ns
+            self._head_pose = head_pose(self.subject, self.behaviour.at(self.t_rel_s(t_ns)))
+        return self._head_pose
 
     def t_rel_s(self, t_ns: int) -> float:
         """Seconds since the CNN output was enabled (the behaviours' anchor)."""
@@ -248,7 +261,7 @@ class World:
         if self.log is not None:
             batch = self._imu_batch
             batch.append(sample)
-            if len(batch) >= self.scenario.log.imu_batch:
+            if len(batch) >= self._imu_batch_size:
                 self.log.write("/sensors/imu", t_ns, {
                     "t_ns": [b.t_ns for b in batch], "gyro": [b.gyro for b in batch],
                     "accel": [b.accel for b in batch]})
@@ -275,7 +288,7 @@ class World:
         data = self.gap8_rx.read()
         self.gap8.receive(data)
         if self.bridge is not None:
-            self.bridge.link(t_ns, data)
+            self.bridge.link(data)
         elif t_ns % 1_000_000_000 == 0:
             self.gap8.send_heartbeat()
 
@@ -308,13 +321,16 @@ class World:
         truth = self._truth_at_capture.pop(capture_ns, None)
         if truth is None or not all(map(math.isfinite, (x, y, z, phi))):
             return
-        error = np.abs(np.subtract((x, y, z, phi), truth))
-        error[3] = abs(math.remainder(error[3], math.tau))
-        self._abs_error_sum += error
+        tx, ty, tz, tphi = truth
+        sums = self._abs_error_sum
+        sums[0] += abs(x - tx)
+        sums[1] += abs(y - ty)
+        sums[2] += abs(z - tz)
+        sums[3] += abs(math.remainder(abs(phi - tphi), math.tau))
         self._predictions_matched += 1
 
     def _camera(self, t_ns: int) -> None:
-        head, yaw = head_pose(self.subject, self.behaviour.at(self.t_rel_s(t_ns)))
+        head, yaw = self._head(t_ns)
         self._record_capture(t_ns, self.oracle.frame(t_ns, self.truth(), CAMERA_OFFSET_M,
                                                      head, yaw))
 
@@ -342,7 +358,7 @@ class World:
         if not (room.origin_x_m + r < x < room.origin_x_m + room.size_x_m - r
                 and room.origin_y_m + r < y < room.origin_y_m + room.size_y_m - r):
             return "a wall"
-        (hx, hy, hz), _ = head_pose(self.subject, self.behaviour.at(self.t_rel_s(t_ns)))
+        (hx, hy, hz), _ = self._head(t_ns)
         if math.hypot(x - hx, y - hy) < PERSON_RADIUS_M + r and z - r < hz + HEAD_TOP_M:
             return "the person"
         return None
@@ -395,7 +411,7 @@ class World:
 
     def _follow_target(self, t_ns: int) -> tuple[Vec3, float]:
         """1.3 m in front of the subject's head at eye level, facing it (truth-fed)."""
-        (hx, hy, hz), yaw = head_pose(self.subject, self.behaviour.at(self.t_rel_s(t_ns)))
+        (hx, hy, hz), yaw = self._head(t_ns)
         target = (hx + FOLLOW_DISTANCE_M * math.cos(yaw), hy + FOLLOW_DISTANCE_M * math.sin(yaw), hz)
         return target, math.atan2(hy - target[1], hx - target[0])
 
@@ -433,7 +449,7 @@ class World:
             "specific_force": truth.specific_force, "on_ground": truth.on_ground})
         log.write("/tf", t_ns, schemas.frame_transform(t_ns, "world", "drone", truth.position,
                                                        truth.quaternion))
-        head, yaw = head_pose(self.subject, self.behaviour.at(self.t_rel_s(t_ns)))
+        head, yaw = self._head(t_ns)
         log.write("/truth/subject", t_ns, schemas.pose_in_frame(t_ns, "world", head, yaw_quat(yaw)))
         if self.stm32 is not None:
             self.stm32.log(log, t_ns, truth.motor_thrust)
@@ -523,8 +539,8 @@ class World:
             link_errors=self._link_errors(),
             perception_failure=bridge.failure if bridge else None)
         if self._predictions_matched:
-            summary.mae = dict(zip(("x", "y", "z", "phi"),
-                                   (self._abs_error_sum / self._predictions_matched).tolist()))
+            summary.mae = {axis: total / self._predictions_matched for axis, total in
+                           zip(("x", "y", "z", "phi"), self._abs_error_sum)}
         if self.scenario.mission.kind == "follow" and self.stm32 is not None:
             target, _ = self._follow_target(self.clock.now_ns)
             summary.final_horizontal_error_m = math.dist(truth.position[:2], target[:2])

@@ -155,6 +155,25 @@ def test_motor_step_response_has_the_configured_time_constant(p0, p1, tau):
                                                                           abs=1e-12)
 
 
+def test_each_motor_follows_its_own_command():
+    """Four different commands, changed mid-way (one motor rising, one falling, one cut,
+    one held): every thrust is its own exact first-order curve, up or down."""
+    dt, prm = 0.001, MotorParams()
+    m = Motors(prm, dt)
+    start = (20000, 50000, 30000, 40000)
+    m.reset(start)
+    f0 = [m.steady_thrust(p) for p in start]
+    command = [45000, 10000, 0, 40000]  # a list works as well as a tuple
+    for n in range(1, 31):
+        thrust = m.step(command)
+        for i, p in enumerate(command):
+            f = m.steady_thrust(p)
+            tau = prm.tau_up_s if f > f0[i] else prm.tau_down_s
+            assert thrust[i] == pytest.approx(f + (f0[i] - f) * math.exp(-n * dt / tau),
+                                              rel=1e-12, abs=1e-15)
+    assert m.thrust[3] == f0[3]  # a held command leaves its thrust exactly where it was
+
+
 # --- translation -----------------------------------------------------------------------
 
 @pytest.mark.parametrize("params, seconds, tol_m", [

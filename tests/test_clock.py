@@ -62,3 +62,53 @@ def test_bad_steps_and_rates(bad):
         period_ns(bad)
     with pytest.raises(ValueError):
         LockstepClock().add_task("fast", 500_000, lambda t: None)
+
+
+def _reference_schedule(step_ns, specs, end_ns):
+    """The clock's rule written plainly: at every tick, every task whose due time has come
+    runs, in the order added; then its due time moves on by its period (at least past now)."""
+    due = [first for _, _, first in specs]
+    events = []
+    now = 0
+    while now + step_ns <= end_ns:
+        now += step_ns
+        for i, (name, period, _) in enumerate(specs):
+            if now >= due[i]:
+                events.append((now, name))
+                due[i] += period
+                if due[i] <= now:
+                    due[i] = now + period
+    return events
+
+
+def test_mixed_schedules_match_the_plain_rule():
+    # Every-tick tasks before, between and after slower ones, one starting late, periods
+    # off the grid, a one-shot task: the fast path for every-tick tasks must not change
+    # which tasks run at a tick or their order.
+    step = 1_000_000
+    specs = [("slow", period_ns(48), period_ns(48)), ("physics", step, step),
+             ("late", step, 7_300_000), ("mid", period_ns(100), 4_000_000),
+             ("once", 10**18, 12_000_000), ("odd", 3_700_000, 500_000), ("last", step, step)]
+    clock = LockstepClock(step)
+    events = []
+    for name, period, first in specs:
+        clock.add_task(name, period, lambda t, n=name: events.append((t, n)), first_ns=first)
+    clock.run_until(60_000_000)
+    clock.run_until(60_000_000)  # no tick: nothing runs
+    clock.run_until(150_000_000)
+    assert events == _reference_schedule(step, specs, 150_000_000)
+    # After the run every task knows its next due time: the every-tick ones the next tick.
+    assert {t.name: t.next_ns for t in clock.tasks}["physics"] == 151_000_000
+
+
+def test_a_task_added_by_a_callback_runs_from_the_next_tick():
+    clock = LockstepClock(1_000_000)
+    ticks = []
+
+    def add_once(t):
+        if t == 3_000_000:
+            clock.add_task("added", 1_000_000, ticks.append, first_ns=t)
+
+    clock.add_task("physics", 1_000_000, add_once)
+    clock.run_until(6_000_000)
+    assert ticks == [4_000_000, 5_000_000, 6_000_000]

@@ -21,6 +21,7 @@ from sitl.sensors import (
     RangeConfig,
     RangeSample,
 )
+from sitl.sensors.noise import NormalStream
 from sitl.truth import DroneTruth, Inertial
 
 G = 9.80665
@@ -294,3 +295,19 @@ def test_range_same_seed_same_samples_other_seed_different():
             for r in (rng(5), rng(5), rng(6))]
     assert runs[0] == runs[1]
     assert all(a.distance_m != b.distance_m for a, b in zip(runs[0], runs[2]))
+
+
+@pytest.mark.parametrize("block", [1, 3, 1024])
+def test_block_drawn_noise_is_the_generators_one_at_a_time_sequence(block):
+    stream = NormalStream(rng(9), block=block)
+    one_by_one = rng(9)
+    assert [stream.draw() for _ in range(50)] == [one_by_one.standard_normal() for _ in range(50)]
+
+
+def test_flow_noise_is_drawn_in_the_generators_order():
+    # Unquantised, no motion: the counts are the noise itself, 2 draws per sample.
+    flow = Flow(FlowConfig(quantise=False), rng(12))
+    t = truth()
+    samples = [flow.sample(k, t, 1.0, 0.01) for k in range(5)]
+    draws = rng(12).standard_normal(10) * FlowConfig().noise_std_counts
+    assert [v for s in samples for v in (s.dpixel_x, s.dpixel_y)] == draws.tolist()

@@ -79,6 +79,11 @@ _F_ENTRIES = np.array(
     + [PY * _DIM + col for col in (PX, PZ, D0, D2)]
     + [PZ * _DIM + col for col in (PX, PY, D0, D1)]
     + [row * _DIM + col for row in (D0, D1, D2) for col in (D0, D1, D2)])
+#: Flat indices of the covariance entries the output needs: the upper triangle of the
+#: body-velocity block, then the position and attitude variances (fetched in one call).
+_SNAPSHOT_P = np.array([PX * _DIM + PX, PX * _DIM + PY, PX * _DIM + PZ, PY * _DIM + PY,
+                        PY * _DIM + PZ, PZ * _DIM + PZ]
+                       + [i * _DIM + i for i in (X, Y, Z, D0, D1, D2)])
 
 
 @dataclass(frozen=True)
@@ -245,6 +250,9 @@ class KalmanEstimator(Estimator):
         att_y = (c.meas_noise_gyro_yaw * dt_l + c.proc_noise_att) ** 2
         kf.Q = np.diag([pos_xy, pos_xy, pos_z, vel_xy, vel_xy, vel_z, att_rp, att_rp, att_y])
         self._noise: dict[int, np.ndarray] = {}  # loops → loops·Q (10 at 100 Hz)
+        # Measurement Jacobian rows, kept: an update only rewrites its non-zero entries.
+        self._h_range = np.zeros(_DIM)
+        self._h_flow = (np.zeros(_DIM), np.zeros(_DIM))
         self._initial_q: Quat = (math.cos(config.initial_yaw / 2.0), 0.0, 0.0,
                                  math.sin(config.initial_yaw / 2.0))
         self._clock_started = False
@@ -370,7 +378,7 @@ class KalmanEstimator(Estimator):
         self._q = q
         self._r = _rotation(q)
         self._bound_covariance()
-        self._check_bounds()
+        self._check_bounds(new_x, new_y, new_z, new_px, new_py, new_pz)
         self._changed(t_ns)
 
     def range(self, reading: RangeReading) -> None:
@@ -380,7 +388,7 @@ class KalmanEstimator(Estimator):
         r22 = self._r[2][2]
         if not self.ready or not d < c.tof_outlier_m or not r22 > c.tof_min_r22:
             return
-        h = np.zeros(_DIM)
+        h = self._h_range
         h[Z] = 1.0 / r22
         self._scalar_update(h, d - self._kf.x[Z, 0] / r22, c.tof_std_m(d))
         self._after_updates(reading.t_ns)
@@ -404,10 +412,9 @@ class KalmanEstimator(Estimator):
         k = reading.dt_s * self._flow_k
         std = c.flow_std_counts * c.flow_resolution
         # Both rows use the state before either update, as mm_flow.c does.
-        hx = np.zeros(_DIM)
+        hx, hy = self._h_flow
         hx[Z] = -k * r22 * px / (z_g * z_g)
         hx[PX] = k * r22 / z_g
-        hy = np.zeros(_DIM)
         hy[Z] = -k * r22 * py / (z_g * z_g)
         hy[PY] = k * r22 / z_g
         self._scalar_update(hx, nx * c.flow_resolution - k * (px * r22 / z_g - wy), std)
@@ -453,15 +460,15 @@ class KalmanEstimator(Estimator):
         self._clamp_covariance(update)
 
     def _after_updates(self, t_ns: int) -> None:
-        self._fold_attitude()
-        self._check_bounds()
+        x = self._kf.x.ravel().tolist()
+        self._fold_attitude(*x[D0:])
+        self._check_bounds(*x[:PZ + 1])  # the fold leaves position and velocity as they are
         self._changed(t_ns)
 
-    def _fold_attitude(self) -> None:
-        """kalmanCoreFinalize: turn the quaternion by the attitude error, rotate P to the
-        new attitude (the covariance correction), zero the error."""
+    def _fold_attitude(self, v0: float, v1: float, v2: float) -> None:
+        """kalmanCoreFinalize: turn the quaternion by the attitude error (v0, v1, v2), rotate
+        P to the new attitude (the covariance correction), zero the error."""
         kf = self._kf
-        v0, v1, v2 = kf.x.ravel().tolist()[D0:]
         big = max(abs(v0), abs(v1), abs(v2))
         if _FOLD_MIN_RAD < big < _FOLD_MAX_RAD:
             self._q = _rotate_by(self._q, v0, v1, v2)
@@ -492,9 +499,10 @@ class KalmanEstimator(Estimator):
         np.fmax(p, self._covariance_floor, out=p)
         self._kf.P = p
 
-    def _check_bounds(self) -> None:
+    def _check_bounds(self, x: float, y: float, z: float, px: float, py: float,
+                      pz: float) -> None:
+        """Position (m) and body velocity (m/s) against the supervisor's bounds."""
         c = self.config
-        x, y, z, px, py, pz, _, _, _ = self._kf.x.ravel().tolist()
         # Written as "within" so that a NaN counts as out of bounds.
         if not (abs(x) <= c.max_position and abs(y) <= c.max_position
                 and abs(z) <= c.max_position and abs(px) <= c.max_velocity
@@ -514,9 +522,8 @@ class KalmanEstimator(Estimator):
         Σ, is 3×3 algebra that costs less written out than as numpy calls."""
         kf = self._kf
         x, y, z, px, py, pz, _, _, _ = kf.x.ravel().tolist()
-        p = kf.P
-        vxx, vxy, vxz, _, vyy, vyz, _, _, vzz = p[PX:PZ + 1, PX:PZ + 1].ravel().tolist()
-        diagonal = p.diagonal().tolist()
+        (vxx, vxy, vxz, vyy, vyz, vzz,
+         pxx, pyy, pzz, axx, ayy, azz) = kf.P.ravel()[_SNAPSHOT_P].tolist()
         velocity = []
         vel_var = []
         for a, b, c in self._r:
@@ -525,5 +532,5 @@ class KalmanEstimator(Estimator):
             vel_var.append(a * a * vxx + b * b * vyy + c * c * vzz
                            + 2.0 * (a * b * vxy + a * c * vxz + b * c * vyz))
         return (self._state_t_ns, (x, y, z), tuple(velocity), self._q,
-                euler_from_quaternion(self._q), tuple(diagonal[X:Z + 1]), tuple(vel_var),
-                tuple(diagonal[D0:D2 + 1]))
+                euler_from_quaternion(self._q), (pxx, pyy, pzz), tuple(vel_var),
+                (axx, ayy, azz))

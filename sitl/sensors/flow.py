@@ -40,6 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flight.messages import FlowReading
+from sitl.sensors.noise import NormalStream
 from sitl.truth import DroneTruth
 
 
@@ -95,13 +96,14 @@ FlowSample = FlowReading
 
 
 class Flow:
-    """The flow sensor with its own noise stream; all randomness comes from ``rng``."""
+    """The flow sensor with its own noise stream; all randomness comes from ``rng``, which
+    is the sensor's own (its draws are taken ahead, ``sitl.sensors.noise``)."""
 
-    __slots__ = ("_config", "_cos_max_tilt", "_rng")
+    __slots__ = ("_config", "_cos_max_tilt", "_noise")
 
     def __init__(self, config: FlowConfig, rng: np.random.Generator) -> None:
         self._config = config
-        self._rng = rng
+        self._noise = NormalStream(rng)
         self._cos_max_tilt = math.cos(config.max_tilt_rad)
 
     def sample(self, t_ns: int, truth: DroneTruth, height_over_floor_m: float,
@@ -125,7 +127,8 @@ class Flow:
             + 2.0 * (y * z + w * x) * vz
         rate_x, rate_y, _ = truth.body_rates
         k = dt_s * cfg.npix / (cfg.theta_pix_rad * cfg.resolution_px_per_count)
-        noise_x, noise_y = self._rng.standard_normal(2).tolist()
+        noise_x = self._noise.draw()
+        noise_y = self._noise.draw()
         nx = k * (vbx * r22 / h - rate_y) + cfg.noise_std_counts * noise_x
         ny = k * (vby * r22 / h + rate_x) + cfg.noise_std_counts * noise_y
         if cfg.quantise:

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flight.messages import RangeReading
+from sitl.sensors.noise import NormalStream
 from sitl.truth import DroneTruth
 
 #: zranger2.c ``expStdB`` (m) at ``expPointB`` (m), which fix ``expCoeff``.
@@ -83,13 +84,14 @@ RangeSample = RangeReading
 
 
 class Range:
-    """The ToF sensor with its own noise stream; all randomness comes from ``rng``."""
+    """The ToF sensor with its own noise stream; all randomness comes from ``rng``, which
+    is the sensor's own (its draws are taken ahead, ``sitl.sensors.noise``)."""
 
-    __slots__ = ("_config", "_rng")
+    __slots__ = ("_config", "_noise")
 
     def __init__(self, config: RangeConfig, rng: np.random.Generator) -> None:
         self._config = config
-        self._rng = rng
+        self._noise = NormalStream(rng)
 
     def sample(self, t_ns: int, truth: DroneTruth,
                height_over_floor_m: float) -> RangeSample | None:
@@ -103,7 +105,7 @@ class Range:
         d = height_over_floor_m / r22
         if not cfg.min_range_m <= d <= cfg.max_range_m:
             return None
-        measured = d + cfg.noise_std_m(d) * self._rng.standard_normal()
+        measured = d + cfg.noise_std_m(d) * self._noise.draw()
         if cfg.quantise:
             measured = round(measured * 1000.0) / 1000.0
         return RangeSample(t_ns, measured)
