@@ -56,6 +56,11 @@ from sitl.rotation import quat_to_matrix
 from sitl.scene import Scene
 from sitl.subject import RGB, Body
 
+# Frames are small (160×160): OpenCV's thread pool costs more than it saves here, and the
+# other cores belong to the perception node or to other workers (3 % of a closed-loop
+# flight's time on this 2-core machine). Process-wide, like OpenCV's own setting.
+cv2.setNumThreads(1)
+
 NEAR_M = 0.01            # near clipping plane, optical z (m): about the lens-to-nose distance
 TEXELS_PER_M = 32.0      # room texture resolution: ≈ 2 px per texel at the closest floor
                          # point in view (1.2 m ahead of a camera 1 m up), ≈ 1 at 3 m
