@@ -22,8 +22,9 @@ give bit-equal outputs.
 
 Graph cache: tracing and freezing take about a second, more than the rest of a node's
 start-up after importing torch, so the frozen graph is saved (``torch.jit.save``) in
-:func:`graph_cache_dir` under a key of the model file's SHA-256, the torch version and the
-quantised engine, and later loads of the same file take it from there (a few ms). A loaded
+:func:`graph_cache_dir` under a key of the SHA-256 of the model file and of the code that
+builds the graph (models, quantize, this module), the torch version and the quantised
+engine, and later loads of the same file take it from there (a few ms). A loaded
 graph gives bit-equal outputs to a fresh trace. The cache is only an optimisation: an
 unwritable directory or an unreadable entry means the graph is traced again.
 
@@ -38,6 +39,7 @@ import contextlib
 import hashlib
 import json
 import os
+import sys
 import tempfile
 import warnings
 from collections.abc import Iterator
@@ -47,6 +49,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from perception import models as models_module
+from perception import quantize as quantize_module
 from perception.evaluate import ModelFileError, load_model
 from perception.models import IMAGE_SHAPE, Frontnet
 from perception.quantize import INT8_FILE, QUANT_ENGINE, load_int8, quiet_deprecation, use_engine
@@ -172,10 +176,16 @@ def graph_cache_dir() -> Path:
 def _cache_entry(path: Path, int8: bool) -> Path | None:
     """Where the graph of the model file ``path`` is cached (None if the file is
     unreadable: loading it reports why)."""
+    digest = hashlib.sha256()
     try:
-        digest = hashlib.sha256(path.read_bytes()).hexdigest()
+        digest.update(path.read_bytes())
     except OSError:
         return None
+    # The graph is the model file run through this code: an edited forward or int8
+    # conversion must not be served a graph traced from the old one.
+    for module in (models_module, quantize_module, sys.modules[__name__]):
+        digest.update(Path(module.__file__).read_bytes())
+    digest = digest.hexdigest()
     kind = f"int8-{QUANT_ENGINE}" if int8 else "float"
     return graph_cache_dir() / f"{digest[:32]}-torch{torch.__version__}-{kind}.pt"
 

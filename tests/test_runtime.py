@@ -1,6 +1,8 @@
 """The node's single-frame runtime: same answers as the eager models, deterministic, and
 clear errors for bad model files and bad inputs."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -176,3 +178,14 @@ def test_a_damaged_or_unwritable_cache_only_costs_a_trace(tmp_path, monkeypatch,
     blocked.write_text("")
     _cache_to(monkeypatch, blocked / "graphs")    # cannot be created: no cache at all
     np.testing.assert_array_equal(_run(load_runtime("stateless"), windows, state), expected)
+
+
+def test_a_graph_traced_by_other_code_is_not_reused(tmp_path, monkeypatch):
+    _cache_to(monkeypatch, tmp_path)
+    model_file = shipped_dir("mlp") / INT8_FILE
+    before = runtime_module._cache_entry(model_file, True)
+    edited = tmp_path / "models.py"
+    edited.write_text(Path(runtime_module.models_module.__file__).read_text() + "# edited\n")
+    monkeypatch.setattr(runtime_module.models_module, "__file__", str(edited))
+    after = runtime_module._cache_entry(model_file, True)
+    assert before is not None and after is not None and before != after
