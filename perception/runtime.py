@@ -64,6 +64,8 @@ WINDOW_SHAPE = IMAGE_SHAPE[1:]
 """Rows, columns of the window the runtime takes: the CNN's 96 x 160."""
 CACHE_ENV = "STATEFLY_CACHE_DIR"
 """Environment variable naming the graph cache's directory (module docstring)."""
+CACHE_ENTRIES = 16
+"""How many graphs the cache keeps (each 0.35-1.2 MB)."""
 _GRAPH_META = "statefly.json"  # the extra file in a cached graph: model name, state size
 
 
@@ -200,6 +202,10 @@ def _load_cached(entry: Path) -> tuple[str, int, torch.jit.ScriptModule] | None:
     except Exception:  # a missing, partial or foreign file: trace afresh
         return None
     _warm_up(graph, state_size)
+    try:
+        os.utime(entry)   # recently used: the last to be pruned
+    except OSError:
+        pass
     return name, state_size, graph
 
 
@@ -214,11 +220,18 @@ def _store(entry: Path, graph: torch.jit.ScriptModule, model: Frontnet) -> None:
             with _quiet_jit():
                 torch.jit.save(graph, f, _extra_files=meta)
         os.replace(part, entry)
+        _prune(entry.parent)
     except OSError:
         if part is not None:
             part.unlink(missing_ok=True)   # no cache here: every load traces
 
 
+def _prune(folder: Path) -> None:
+    """Keep the CACHE_ENTRIES most recently stored or used graphs: every edit of the code
+    or retraining of a model makes new keys, and the old entries would pile up."""
+    entries = sorted(folder.glob("*.pt"), key=lambda e: e.stat().st_mtime, reverse=True)
+    for stale in entries[CACHE_ENTRIES:]:
+        stale.unlink(missing_ok=True)
 
 
 def load_runtime(path_or_name: str | os.PathLike, *, int8: bool = False,

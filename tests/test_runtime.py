@@ -1,6 +1,7 @@
 """The node's single-frame runtime: same answers as the eager models, deterministic, and
 clear errors for bad model files and bad inputs."""
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -189,3 +190,16 @@ def test_a_graph_traced_by_other_code_is_not_reused(tmp_path, monkeypatch):
     monkeypatch.setattr(runtime_module.models_module, "__file__", str(edited))
     after = runtime_module._cache_entry(model_file, True)
     assert before is not None and after is not None and before != after
+
+
+def test_the_cache_keeps_only_the_most_recent_graphs(tmp_path, monkeypatch):
+    _cache_to(monkeypatch, tmp_path)
+    monkeypatch.setattr(runtime_module, "CACHE_ENTRIES", 2)
+    for i in range(3):   # stale entries of older code, oldest first
+        stale = tmp_path / f"old{i}.pt"
+        stale.write_bytes(b"")
+        os.utime(stale, (1000.0 + i, 1000.0 + i))
+    load_runtime("stateless")
+    kept = {e.name for e in tmp_path.glob("*.pt")}
+    assert len(kept) == 2 and "old2.pt" in kept
+    assert any(name.endswith("-float.pt") for name in kept)   # the graph just stored
