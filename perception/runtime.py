@@ -177,7 +177,7 @@ def graph_cache_dir() -> Path:
 
 def _cache_entry(path: Path, int8: bool) -> Path | None:
     """Where the graph of the model file ``path`` is cached (None if the file is
-    unreadable: loading it reports why)."""
+    unreadable, loading it reports why, or if there is nowhere to cache)."""
     digest = hashlib.sha256()
     try:
         digest.update(path.read_bytes())
@@ -189,7 +189,11 @@ def _cache_entry(path: Path, int8: bool) -> Path | None:
         digest.update(Path(module.__file__).read_bytes())
     digest = digest.hexdigest()
     kind = f"int8-{QUANT_ENGINE}" if int8 else "float"
-    return graph_cache_dir() / f"{digest[:32]}-torch{torch.__version__}-{kind}.pt"
+    try:
+        folder = graph_cache_dir()
+    except RuntimeError:   # no home directory to be found: no cache
+        return None
+    return folder / f"{digest[:32]}-torch{torch.__version__}-{kind}.pt"
 
 
 def _load_cached(entry: Path) -> tuple[str, int, torch.jit.ScriptModule] | None:
