@@ -156,9 +156,7 @@ class _McapFile:
         schema = Schema(id=len(self._schemas) + 1, data=data, encoding=encoding, name=name)
         self._schemas.append(schema)
         self._stats.schema_count += 1
-        self._chunk += _record_bytes(schema)
-        if len(self._chunk) > self._chunk_size:
-            self._end_chunk()
+        self._add_record(schema)
         return schema.id
 
     def register_channel(self, topic: str, message_encoding: str, schema_id: int) -> int:
@@ -166,10 +164,14 @@ class _McapFile:
                           message_encoding=message_encoding, metadata={}, schema_id=schema_id)
         self._channels.append(channel)
         self._stats.channel_count += 1
-        self._chunk += _record_bytes(channel)
+        self._add_record(channel)
+        return channel.id
+
+    def _add_record(self, record: McapRecord) -> None:
+        """A non-message record (schema, channel) in the chunk in progress."""
+        self._chunk += _record_bytes(record)
         if len(self._chunk) > self._chunk_size:
             self._end_chunk()
-        return channel.id
 
     def add_message(self, channel_id: int, log_time_ns: int, data: bytes) -> None:
         """One Message record (publish time = log time) in the chunk in progress."""
