@@ -17,7 +17,7 @@ kind      direction    payload; t_ns
 RESET     world → node JSON :class:`NodeConfig` fields; start of a flight (t_ns 0)
 READY     node → world JSON ``{"model", "state_size", "latency_ns", "int8"}``; answer to RESET
 ERROR     node → world UTF-8 one-line message; the node exits after sending it
-LINK      world → node bytes that arrived at the GAP8's UART; t_ns = arrival of the last
+LINK      world → node bytes that arrived at the GAP8's UART; t_ns: they arrived by then
 FRAME     world → node seq u32, rows u16, cols u16, rows × cols uint8 pixels; t_ns = capture
 OUTPUT    node → world answer to every FRAME: accepted u8, then repeated
                        (t_ns i64, length u32, bytes): link writes due at t_ns (sim time)

@@ -178,6 +178,10 @@ def graph_cache_dir() -> Path:
 def _cache_entry(path: Path, int8: bool) -> Path | None:
     """Where the graph of the model file ``path`` is cached (None if the file is
     unreadable, loading it reports why, or if there is nowhere to cache)."""
+    try:
+        folder = graph_cache_dir()
+    except RuntimeError:   # no home directory to be found: no cache
+        return None
     digest = hashlib.sha256()
     try:
         digest.update(path.read_bytes())
@@ -189,10 +193,6 @@ def _cache_entry(path: Path, int8: bool) -> Path | None:
         digest.update(Path(module.__file__).read_bytes())
     digest = digest.hexdigest()
     kind = f"int8-{QUANT_ENGINE}" if int8 else "float"
-    try:
-        folder = graph_cache_dir()
-    except RuntimeError:   # no home directory to be found: no cache
-        return None
     return folder / f"{digest[:32]}-torch{torch.__version__}-{kind}.pt"
 
 

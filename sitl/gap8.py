@@ -152,8 +152,8 @@ class Gap8Bridge:
 
     def link(self, data: bytes) -> None:
         """Bytes that arrived at the GAP8's UART. They go to the node with the next frame:
-        the app uses them (the STATE's pitch) only when a frame comes, and one message
-        per frame instead of one per link read halves the processes' wake-ups."""
+        the app uses them (the STATE's pitch) only when a frame comes, and one write per
+        frame instead of one per link read spares the node most of its wake-ups."""
         if data and self.up:
             self._link_pending += data
 
