@@ -17,6 +17,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from link.argtypes import seed
 from link.errors import LinkError
 from link.parser import Frame, FrameParser
 from link.signing import KEY_LEN, SignatureVerifier, SigningKey, load_key
@@ -265,7 +266,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cut", type=_cut_window, action="append", default=[], metavar="START:END",
                    help="link cut window in simulated seconds (sim:// only; repeatable)")
     p.add_argument("--latency-ms", type=float, default=0.0, help="extra latency (sim:// only)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed, default=0)
     p.add_argument("--json", action="store_true", help="machine-readable report")
     signing_options(p)
     p.set_defaults(func=cmd_loopback)
@@ -274,7 +275,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Write a reproducible byte stream of valid frames of every "
                                    "message type to FILE and a per-frame JSON sidecar to FILE.json.")
     p.add_argument("--frames", type=_positive_int, required=True)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed, default=0)
     p.add_argument("--out", required=True, metavar="FILE")
     signing_options(p)
     p.set_defaults(func=cmd_generate)
@@ -304,7 +305,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "streams, side by side in one run.")
     p.add_argument("--frames", type=_positive_int, default=20_000)
     p.add_argument("--repeats", type=_positive_int, default=5)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed, default=0)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench)
 

@@ -25,6 +25,8 @@ import math
 import os
 import sys
 
+from link.argtypes import seed
+
 MAX_STATE_SIZE = 16
 """Upper bound of ``--state-size``: the paper uses 1 (pitch) and 2 (pitch, roll)."""
 
@@ -341,7 +343,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "resume from RUN/checkpoint.pt.")
     p.add_argument("--model", required=True, choices=MODEL_CHOICES)
     p.add_argument("--data", required=True, metavar="DIR", help="dataset directory")
-    p.add_argument("--seed", type=int, required=True, metavar="S")
+    p.add_argument("--seed", type=seed, required=True, metavar="S")
     p.add_argument("--out", required=True, metavar="RUN", help="run directory")
     p.add_argument("--epochs", type=_positive(int), default=TRAIN_EPOCHS, metavar="N",
                    help=f"cap on epochs (default {TRAIN_EPOCHS})")
@@ -378,7 +380,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--split", choices=("train", "val", "test"), default="test")
     p.add_argument("--n", type=_positive(int), default=512, metavar="N",
                    help="without --data: held-out samples to render (default 512)")
-    p.add_argument("--seed", type=int, default=1, metavar="S",
+    p.add_argument("--seed", type=seed, default=1, metavar="S",
                    help="without --data: the dataset seed to render them from (default 1, "
                         "the shipped models')")
     p.add_argument("--json", action="store_true",
@@ -394,7 +396,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "Deterministic for a seed, whatever the worker count.")
     p.add_argument("--n", type=_positive(int), required=True, metavar="N",
                    help="number of samples (>= 17: one per subject at least)")
-    p.add_argument("--seed", type=int, required=True, metavar="S")
+    p.add_argument("--seed", type=seed, required=True, metavar="S")
     p.add_argument("--out", required=True, metavar="DIR",
                    help="dataset directory (must not exist or be empty)")
     p.add_argument("--workers", type=_positive(int), default=1, metavar="W",
@@ -422,7 +424,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="modelled inference time per frame (default 20.8, the GAP8's)")
     p.add_argument("--jitter-ms", type=float, default=0.0, metavar="MS",
                    help="standard deviation of the extra latency (default 0)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the jitter")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the jitter")
     p.set_defaults(func=cmd_node)
 
     p = sub.add_parser("quantize", help="8-bit post-training quantisation of a trained model",
@@ -438,7 +440,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="dataset: its train split calibrates, its test split evaluates")
     p.add_argument("--out", required=True, metavar="DIR",
                    help="directory for model_int8.pt and manifest_int8.json")
-    p.add_argument("--seed", type=int, required=True, metavar="S",
+    p.add_argument("--seed", type=seed, required=True, metavar="S",
                    help="seed of the calibration sample")
     p.add_argument("--calibration", type=_positive(int), default=QUANTIZE_CALIBRATION,
                    metavar="N", help=f"calibration samples (default {QUANTIZE_CALIBRATION})")

@@ -43,7 +43,10 @@ def _scenario(args: argparse.Namespace):
         except ValueError as exc:
             raise ConfigError(f"--subject-id: {exc}") from None
     if args.seed is not None:
-        scenario = replace(scenario, seed=args.seed)
+        try:
+            scenario = replace(scenario, seed=args.seed)
+        except ValueError as exc:
+            raise ConfigError(f"--seed: {exc}") from None
     if args.duration is not None:
         if args.duration <= 0:
             raise ConfigError(f"--duration must be positive, got {args.duration}")

@@ -94,7 +94,8 @@ class SubjectSetup:
         try:
             builtin_subject(self.id)
         except (KeyError, ValueError) as exc:
-            raise ValueError(f"id: {exc}") from None
+            # A KeyError's str() is the repr of its message: quote-free text reads better.
+            raise ValueError(f"id: {exc.args[0]}") from None
 
 
 @dataclass(frozen=True)
@@ -189,6 +190,9 @@ class Scenario:
     source: str = field(default="", compare=False)
 
     def __post_init__(self) -> None:
+        # numpy seeds a generator only from a non-negative integer.
+        if type(self.seed) is not int or self.seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
         if self.duration_s <= 0:
             raise ValueError(f"duration_s must be positive, got {self.duration_s}")
         if not 100.0 <= self.physics_rate_hz <= 10_000.0:

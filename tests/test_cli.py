@@ -235,3 +235,6 @@ def test_busy_port_is_a_clean_error():
 def test_argument_errors_exit_2():
     result = linktest("loopback", "sim://", "--ber", "2")
     assert result.returncode == 2 and "probability" in result.stderr
+    result = linktest("generate", "--frames", "3", "--seed", "-1", "--out", "unused.bin")
+    assert result.returncode == 2 and "non-negative" in result.stderr
+    assert "Traceback" not in result.stderr

@@ -90,6 +90,10 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path):
     _clean_error(sitl("run", "--scenario", str(bad)), "bogus: unknown key")
     _clean_error(sitl("run", "--scenario", "nosuch"), "unknown scenario 'nosuch'")
     _clean_error(sitl("run", "--scenario", "hover", "--duration", "-1"), "--duration")
-    _clean_error(sitl("run", "--scenario", "hover", "--subject-id", "7"), "--subject-id")
+    _clean_error(sitl("run", "--scenario", "hover", "--subject-id", "7"),
+                 "--subject-id: id: unknown subject id 7;")
+    _clean_error(sitl("run", "--scenario", "hover", "--seed", "-3"), "--seed")
+    bad.write_text("seed = -1\n")
+    _clean_error(sitl("run", "--scenario", str(bad)), "seed must be a non-negative integer")
     _clean_error(sitl("run", "--scenario", "hover", "--out", "/proc/nope/x.mcap"),
                  "cannot write the log")

@@ -351,6 +351,7 @@ def test_cli_constants_match_the_modules():
     ["train", "--model", "mlp", "--data", "/no/such/dir", "--seed", "1", "--out", "RUN"],
     ["train", "--model", "resnet", "--data", "DIR", "--seed", "1", "--out", "RUN"],
     ["train", "--model", "mlp", "--data", "DIR", "--seed", "x", "--out", "RUN"],
+    ["dataset", "--n", "20", "--seed", "-1", "--out", "RUN"],
     ["eval", "--model", "/no/such/model.pt", "--data", "DIR"],
 ])
 def test_cli_bad_input_is_one_line_and_exit_2(argv, capsys, tmp_path, monkeypatch):
