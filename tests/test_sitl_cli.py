@@ -60,11 +60,18 @@ def test_bench_reports_every_case():
     assert report["follow_vs_budget"] == pytest.approx(follow["realtime_factor"] / 35.0)
 
 
+def _default_sigint() -> None:
+    """A shell starts background jobs (`nohup pytest &`) with SIGINT ignored, and children
+    inherit that: the flight under test must see Ctrl-C as a terminal would send it."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_finishes_the_log_cleanly(tmp_path):
     out = tmp_path / "long.mcap"
     proc = subprocess.Popen([sys.executable, "-m", "sitl.cli", "run", "--scenario", "hover",
                              "--duration", "600", "--realtime", "--out", str(out)], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_default_sigint)
     deadline = time.monotonic() + 30
     while (not out.exists() or out.stat().st_size < 2000) and time.monotonic() < deadline:
         time.sleep(0.1)
