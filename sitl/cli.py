@@ -288,7 +288,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--closed-loop", action="store_true",
                    help="instead: the kneel flight with the CNN node in the loop (loop "
-                        "real-time factor and the whole `sitl run` command's wall time)")
+                        "real-time factor, the whole `sitl run` command's wall time, and "
+                        "where the loop's time goes, task by task)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench)
     return parser

@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from perception.channel import NodeConfig
+from sitl.closed_loop_bench import format_breakdown, time_breakdown
 from sitl.gap8 import NodeProcess
 from sitl.rotation import tilt
 from sitl.scenario import load_scenario
@@ -111,3 +112,18 @@ def test_bit_errors_cost_frames_not_the_drone(tmp_path, node):
     assert summary.link_errors > 10
     assert summary.final_horizontal_error_m < 3.0
     assert_safe(world, summary)
+
+
+def test_the_time_breakdown_accounts_for_the_flight(tmp_path, node):
+    time_breakdown(node, tmp_path, duration_s=0.1)   # the node loads its model
+    b = time_breakdown(node, tmp_path, duration_s=1.0)
+    tasks = b["tasks_ms"]
+    assert {"camera", "physics", "stm32", "gap8 link"} <= set(tasks)
+    assert all(ms >= 0.0 for ms in tasks.values())
+    # The tasks run inside the flight's wall time; what is left is the clock and the log.
+    assert 0.0 <= b["outside_tasks_ms"] < 0.5 * b["world_wall_ms"]
+    assert 0.0 < b["world_cpu_ms"] <= b["world_wall_ms"] * 1.05
+    assert b["node_cpu_ms"] is not None and b["node_cpu_ms"] > 0.0   # Linux: /proc
+    assert list(tasks) == sorted(tasks, key=tasks.get, reverse=True)
+    table = format_breakdown(b)
+    assert "task camera" in table and f"{b['world_budget_ms']:.0f}" in table
