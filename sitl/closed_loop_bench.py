@@ -1,19 +1,19 @@
 """Speed of the closed loop with the CNN in it (``sitl bench --closed-loop``).
 
-Two figures, each a median over ``repeats``, measured side by side in one run:
+Measured side by side in one run, over ``repeats``:
 
-- the flight loop's real-time factor with the perception node in the loop: the kneel
-  flight flown for two lengths with one warm node process, (T2 − T1) simulated seconds over
+- the flight loop's real-time factor (median) with the perception node in the loop: the
+  kneel flight flown for two lengths with one warm node process, (T2 − T1) simulated seconds over
   the difference of their wall times, so start-up (processes, model load, JSBSim) cancels;
   the truth-fed oracle GAP8 is measured the same way beside it, to show what the camera,
   the renderer and the node cost;
-- the whole ``sitl run --subject kneel`` command, wall clock, start-up included (a fresh
-  process each time, as a user runs it);
+- the whole ``sitl run --subject kneel`` command (median), wall clock, start-up included
+  (a fresh process each time, as a user runs it);
 - where the loop's time goes, from one more (instrumented) kneel flight per repeat, the
-  one of median pace shown: the CPU of each of
-  the world's clock tasks and of the node process, per simulated second, beside what the
-  20× target leaves: 50 ms of wall time per simulated second, so at most 50 ms of CPU in
-  the world (one process, one thread) and 100 ms in the two processes together (2 cores).
+  one of median pace shown: the time in each of the world's clock tasks and the node's
+  CPU, per simulated second, beside what the 20× target leaves: 50 ms of wall time per
+  simulated second, so at most 50 ms of CPU in the world (one process, one thread) and
+  100 ms in the two processes together (2 cores).
 
 Anchors: the issue's targets (≥ 20× for the loop, ≤ 5 s for the command) and REFERENCE
 §10 (PX4 lockstep SITL 6-10×, gym-pybullet-drones ~16×, both without a camera).
@@ -42,12 +42,15 @@ COMMAND_TARGET_S = 5.0
 ANCHORS = "PX4 lockstep SITL 6-10x, gym-pybullet-drones ~16x, no camera (REFERENCE §10)"
 
 
-def _flight_wall(duration_s: float, node: NodeProcess | None, log_dir: Path) -> float:
+def _kneel_world(duration_s: float, node: NodeProcess | None, log_path: Path) -> World:
+    """The kneel flight, ``duration_s`` long, with ``node`` as its GAP8 (None: the oracle)."""
     scenario = replace(load_scenario("kneel"), duration_s=duration_s)
     perception = NodeConfig(seed=scenario.seed) if node is not None else None
-    world = World(scenario, log_dir / f"bench-{duration_s:g}.mcap", perception=perception,
-                  node=node)
-    return world.run().wall_s
+    return World(scenario, log_path, perception=perception, node=node)
+
+
+def _flight_wall(duration_s: float, node: NodeProcess | None, log_dir: Path) -> float:
+    return _kneel_world(duration_s, node, log_dir / f"bench-{duration_s:g}.mcap").run().wall_s
 
 
 def loop_factor(node: NodeProcess | None, log_dir: Path) -> float:
@@ -87,9 +90,7 @@ def time_breakdown(node: NodeProcess, log_dir: Path, duration_s: float = LONG_S)
     missing). Wall beyond the world's CPU is waiting: for the node's answers (inside the
     stm32 task, which reads them when due) or for the host. ``node`` should have flown
     before: a node's first flight waits for its model, and the wait counts as outside."""
-    scenario = replace(load_scenario("kneel"), duration_s=duration_s)
-    world = World(scenario, log_dir / "breakdown.mcap",
-                  perception=NodeConfig(seed=scenario.seed), node=node)
+    world = _kneel_world(duration_s, node, log_dir / "breakdown.mcap")
     spent_ns: dict[str, int] = {}
     for task in world.clock.tasks:
         _time_task(task, spent_ns)
@@ -168,6 +169,6 @@ def format_breakdown(b: dict) -> str:
     if node is not None:
         lines.append(f"{'node process, CPU (the other core)':42}{node:>10.1f}")
         both = world + node
-        lines.append(f"{'both processes, CPU (2 cores)':42}{both:>10.1f}{b['both_budget_ms']:>12.0f}"
-                     f"{b['both_budget_ms'] / both:>8.2f}")
+        lines.append(f"{'both processes, CPU (2 cores)':42}{both:>10.1f}"
+                     f"{b['both_budget_ms']:>12.0f}{b['both_budget_ms'] / both:>8.2f}")
     return "\n".join(lines)
