@@ -7,7 +7,10 @@ estimates — then filtered per axis (x, y, z, phi) by a constant-velocity Kalma
 At 100 Hz the follower turns the filtered subject into a setpoint:
 
 * target: ``distance_m`` (1.3 m) in front of the subject's head along its facing direction,
-  at eye level (the head's height, kept within the 0.3-2.0 m flight envelope);
+  at eye level (the head's height, kept within the 0.3-2.0 m flight envelope). The facing
+  is the filtered one held in world by :class:`flight.facing.FacingAnchor`, which moves it
+  only on a sustained turn (the Frontnet app takes every filtered phi as it is, which makes
+  a drone whose CNN barely sees the facing circle the person: ``flight/facing.py``);
 * velocity: v = (target − drone) / ``approach_time_s`` + the subject's velocity, the
   horizontal part ≤ 1.2 m/s, the vertical ≤ 0.8 m/s;
 * yaw rate: towards the subject with a 0.5 s time constant, ≤ 2 rad/s.
@@ -25,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 from filterpy.kalman import KalmanFilter
 
+from flight.facing import FacingAnchor, FacingConfig
 from flight.messages import Setpoint, StateEstimate, Vec3
 
 
@@ -62,6 +66,7 @@ class FollowConfig:
     #: inside it (kneeling ~0.8 m to standing ~1.8 m).
     min_height_m: float = 0.3
     max_height_m: float = 2.0
+    facing: FacingConfig = FacingConfig()
 
 
 class _ConstantVelocity:
@@ -163,6 +168,7 @@ class Follower:
                       enumerate(zip(config.measurement_var, config.process_var))]
         self.last_valid_ns: int | None = None
         self.target: Vec3 | None = None
+        self.facing = FacingAnchor(config.facing)
 
     def remember(self, state: StateEstimate) -> None:
         """Keep the estimate for capture-time lookups (call at the estimator's rate)."""
@@ -210,11 +216,12 @@ class Follower:
         if subject is None:
             return None
         cfg = self.config
-        (hx, hy, hz), facing, (svx, svy, svz) = subject
+        (hx, hy, hz), filtered_facing, (svx, svy, svz) = subject
+        x, y, z = state.position
+        facing = self.facing.update(t_ns, filtered_facing, math.atan2(y - hy, x - hx))
         target = (hx + cfg.distance_m * math.cos(facing), hy + cfg.distance_m * math.sin(facing),
                   min(cfg.max_height_m, max(cfg.min_height_m, hz)))
         self.target = target
-        x, y, z = state.position
         vx = (target[0] - x) / cfg.approach_time_s + svx
         vy = (target[1] - y) / cfg.approach_time_s + svy
         vz = (target[2] - z) / cfg.approach_time_s + svz

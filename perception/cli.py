@@ -168,7 +168,7 @@ def cmd_train(args: argparse.Namespace) -> int:
                          seed=args.seed, state_size=args.state_size, epochs=args.epochs,
                          epoch_samples=args.epoch_samples, max_minutes=args.max_minutes,
                          threads=args.threads, init=None if args.init is None else Path(args.init),
-                         lr=args.lr,
+                         lr=args.lr, device=args.device,
                          augment=None if args.no_augment else AugmentConfig())
     manifest = train(config, command=["perception", *args.argv], progress=not args.quiet)
     val = manifest["metrics"]["val_l1"]["mean"]
@@ -364,6 +364,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "run with a fresh schedule")
     p.add_argument("--lr", type=_positive(float), default=1e-3,
                    help="initial learning rate (default 1e-3, the paper's)")
+    p.add_argument("--device", choices=("auto", "cpu", "cuda"), default="cpu",
+                   help="where to train (default cpu; auto = cuda when torch sees a GPU)")
     p.add_argument("--no-augment", action="store_true", help="train on central windows")
     p.add_argument("--quiet", action="store_true", help="no progress bar or epoch lines")
     p.set_defaults(func=cmd_train)

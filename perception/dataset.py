@@ -13,12 +13,20 @@ Sampling (per sample unless noted; all from numpy Generators seeded by ``seed``)
 * room (per chunk of :data:`CHUNK` samples): size 8-15 x 8-15 m, height 2.5-3.5 m, look and
   lighting from ``Room.with_random_look``; camera exposure 0.75-1.3, gain 0.8-1.25, read
   noise 1-4 grey levels, lens blur 0.3-0.8 px; plus a per-sample brightness x0.85-1.15.
-* drone: height 0.3-1.8 m, pitch +-20 deg, roll +-10 deg, yaw uniform.
-* subject: horizontal distance camera to head 0.5-7 m (uniform), bearing from the
-  camera's heading uniform within +-(HFOV/2 + 5 deg) (sometimes partly out of view),
-  facing yaw uniform, posture 0 (standing) w.p. 0.3, 1 (kneeling) w.p. 0.2, else
-  uniform in [0, 1]. Drone and subject are placed at random inside the room, >= 0.5 m from
-  the walls.
+* the flight's envelope (:data:`P_ENVELOPE` of the samples; issue 12: in the older,
+  uniform sampling it was 1.9 % of the data): what a following drone sees. Distance
+  0.6-2.5 m; bearing within +-:data:`ENVELOPE_BEARING_SD` (normal) of the camera's
+  heading half the time (the drone yaws towards the head), anywhere in the view otherwise;
+  drone height at the head's height +-0.35 m, or (:data:`P_FROM_ABOVE` of them) 0-0.9 m
+  above it, as a drone that has not yet come down to a kneeling head; pitch
+  N(0, :data:`ENVELOPE_PITCH_SD`) clipped to +-20 deg, the pitch of a drone in follow.
+  At 0.6-1 m the head is often near or beyond the window's edges, as in the flight.
+* elsewhere (the approach and everything around): distance 0.5-7 m uniform, bearing
+  uniform within +-(HFOV/2 + 5 deg), drone height 0.3-2.2 m, pitch +-20 deg uniform.
+* both: roll +-10 deg, yaw uniform; the subject faces the camera within +-45 deg w.p.
+  :data:`P_FACING_CAMERA`, else any facing; posture 0 (standing) w.p. 0.3, 1 (kneeling)
+  w.p. 0.2, else uniform in [0, 1]. Drone and subject are placed at random inside the
+  room, >= 0.5 m from the walls.
 
 Determinism: chunk k draws from ``SeedSequence(seed, spawn_key=(k,))``, so the data depend
 on the seed and ``n`` only, never on the worker count.
@@ -43,17 +51,28 @@ from sitl.render import render
 from sitl.room import Room
 from sitl.rotation import quat_from_euler
 from sitl.scene import Scene
-from sitl.subject import SubjectPose, SubjectSpec, body
+from sitl.subject import SubjectPose, SubjectSpec, body, head_pose
 from sitl.truth import DroneTruth
 
-DATA_VERSION = "statefly-render-1"
+# 2: the subject's face and shirt front differ from the back, forearms forward; the
+# envelope-weighted sampling above.
+DATA_VERSION = "statefly-render-2"
 N_SUBJECTS = 17
 TEST_SUBJECTS = (14, 15, 16)
 SUBJECTS_SEED = 20240517
 CHUNK = 64                      # samples per room look / per work item
 
 DISTANCE_M = (0.5, 7.0)
-DRONE_HEIGHT_M = (0.3, 1.8)
+DRONE_HEIGHT_M = (0.3, 2.2)
+P_ENVELOPE = 0.6
+ENVELOPE_DISTANCE_M = (0.6, 2.5)
+ENVELOPE_BEARING_SD = math.radians(8.0)
+ENVELOPE_HEIGHT_M = 0.35          # drone height within this of the head's (m)
+P_FROM_ABOVE = 0.3
+FROM_ABOVE_M = (0.0, 0.9)
+ENVELOPE_PITCH_SD = math.radians(6.0)
+P_FACING_CAMERA = 0.7
+FACING_CAMERA_RAD = math.radians(45.0)
 PITCH_RAD = math.radians(20.0)
 ROLL_RAD = math.radians(10.0)
 BEARING_MARGIN_RAD = math.radians(5.0)
@@ -114,21 +133,35 @@ def generate_chunk(seed: int, index: int, n: int, config: CameraConfig = DEFAULT
     sensor = CameraModel(cam_cfg)
     mount = cam_cfg.mount_position_m
     # Per sample, vectorised draws.
+    first = index * CHUNK
+    subject_ids = (np.arange(first, first + n) % len(SUBJECTS)).astype(np.int16)
     roll = rng.uniform(-ROLL_RAD, ROLL_RAD, n)
-    pitch = rng.uniform(-PITCH_RAD, PITCH_RAD, n)
     yaw = rng.uniform(-math.pi, math.pi, n)
-    height = rng.uniform(*DRONE_HEIGHT_M, n)
-    dist = rng.uniform(*DISTANCE_M, n)
-    half = _hfov_half(cam_cfg) + BEARING_MARGIN_RAD
-    bearing = yaw + rng.uniform(-half, half, n)
-    facing = rng.uniform(-math.pi, math.pi, n)
     kind = rng.random(n)
     posture = np.where(kind < P_STANDING, 0.0,
                        np.where(kind < P_STANDING + P_KNEELING, 1.0, rng.random(n)))
+    head_z = np.array([head_pose(SUBJECTS[s], SubjectPose(0.0, 0.0, 0.0, float(p)))[0][2]
+                       for s, p in zip(subject_ids.tolist(), posture.tolist())])
+    envelope = rng.random(n) < P_ENVELOPE
+    dist = np.where(envelope, rng.uniform(*ENVELOPE_DISTANCE_M, n), rng.uniform(*DISTANCE_M, n))
+    half = _hfov_half(cam_cfg) + BEARING_MARGIN_RAD
+    centred = envelope & (rng.random(n) < 0.5)
+    bearing = yaw + np.where(centred, np.clip(rng.normal(0.0, ENVELOPE_BEARING_SD, n),
+                                              -half, half),
+                             rng.uniform(-half, half, n))
+    above = np.where(rng.random(n) < P_FROM_ABOVE, rng.uniform(*FROM_ABOVE_M, n),
+                     rng.uniform(-ENVELOPE_HEIGHT_M, ENVELOPE_HEIGHT_M, n))
+    height = np.clip(np.where(envelope, head_z + above, rng.uniform(*DRONE_HEIGHT_M, n)),
+                     *DRONE_HEIGHT_M)
+    pitch = np.where(envelope, np.clip(rng.normal(0.0, ENVELOPE_PITCH_SD, n), -PITCH_RAD,
+                                       PITCH_RAD),
+                     rng.uniform(-PITCH_RAD, PITCH_RAD, n))
+    # Facing yaw in world; bearing + pi faces the camera.
+    facing = np.where(rng.random(n) < P_FACING_CAMERA,
+                      bearing + math.pi + rng.uniform(-FACING_CAMERA_RAD, FACING_CAMERA_RAD, n),
+                      rng.uniform(-math.pi, math.pi, n))
     place = rng.random((n, 2))
     brightness = rng.uniform(0.85, 1.15, n).astype(np.float32)
-    first = index * CHUNK
-    subject_ids = (np.arange(first, first + n) % len(SUBJECTS)).astype(np.int16)
     lo_x, lo_y = room.origin_x_m + WALL_MARGIN_M, room.origin_y_m + WALL_MARGIN_M
     span_x, span_y = sx - 2 * WALL_MARGIN_M, sy - 2 * WALL_MARGIN_M
 
@@ -192,6 +225,13 @@ def meta() -> dict:
         "subjects": [{"id": s.id, "height_m": round(s.height_m, 4),
                       "build": round(s.build, 4)} for s in SUBJECTS],
         "distance_m": DISTANCE_M, "drone_height_m": DRONE_HEIGHT_M,
+        "envelope": {"p": P_ENVELOPE, "distance_m": ENVELOPE_DISTANCE_M,
+                     "bearing_sd_deg": math.degrees(ENVELOPE_BEARING_SD),
+                     "height_m": ENVELOPE_HEIGHT_M, "p_from_above": P_FROM_ABOVE,
+                     "from_above_m": FROM_ABOVE_M,
+                     "pitch_sd_deg": math.degrees(ENVELOPE_PITCH_SD)},
+        "facing": {"p_facing_camera": P_FACING_CAMERA,
+                   "within_deg": math.degrees(FACING_CAMERA_RAD)},
         "pitch_deg": math.degrees(PITCH_RAD), "roll_deg": math.degrees(ROLL_RAD),
         "posture": {"p_standing": P_STANDING, "p_kneeling": P_KNEELING},
         "room_size_m": ROOM_SIZE_M, "room_height_m": ROOM_HEIGHT_M,

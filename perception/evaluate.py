@@ -36,7 +36,7 @@ class ModelFileError(Exception):
 
 def save_model(model: Frontnet, path: Path, **extra: object) -> None:
     """Write ``model`` to ``path`` atomically (module docstring); ``extra`` is recorded too."""
-    state_dict = {k: v.detach().contiguous() for k, v in model.state_dict().items()}
+    state_dict = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
     tmp = path.with_name(path.name + ".tmp")
     torch.save({"format": MODEL_FORMAT, "model": model.name, "state_size": model.state_size,
                 "state_dict": state_dict, **extra}, tmp)
@@ -97,15 +97,17 @@ def regression_metrics(prediction: np.ndarray, target: np.ndarray) -> dict:
 @torch.no_grad()
 def predict(model: Frontnet, dataset: Dataset, indices: np.ndarray,
             batch_size: int = EVAL_BATCH) -> np.ndarray:
-    """N x 4 predictions for the samples ``indices``, central window and real state."""
+    """N x 4 predictions for the samples ``indices``, central window and real state (on
+    the device of the model's parameters)."""
     model.eval()
+    device = next(model.parameters()).device
     out = []
     for start in range(0, len(indices), batch_size):
         idx = indices[start:start + batch_size]
         batch = central_batch(dataset.frames(idx), dataset.labels[idx], dataset.state[idx],
                               dataset.window_offset[idx], model.state_size)
-        images = batch.images.contiguous(memory_format=torch.channels_last)
-        out.append(model(images, batch.state).numpy())
+        images = batch.images.to(device).contiguous(memory_format=torch.channels_last)
+        out.append(model(images, batch.state.to(device)).cpu().numpy())
     return np.concatenate(out) if out else np.empty((0, len(OUTPUTS)), np.float32)
 
 

@@ -106,6 +106,9 @@ class TrainConfig:
     #: the seeded initialisation: continuing a finished run with a fresh schedule.
     init: Path | None = None
     lr: float = LR
+    #: "cpu", "cuda" or "auto" (cuda when torch sees a GPU). Not part of the identity: a
+    #: run may resume on another device, though its numbers then differ in the last bits.
+    device: str = "cpu"
 
     def identity(self, dataset: Dataset) -> dict:
         """What a checkpoint must share with the command resuming it (JSON values, so
@@ -116,6 +119,18 @@ class TrainConfig:
                 "data_sha256": dataset.checksum,
                 **({} if self.init is None else {"init_sha256": sha256_file(self.init),
                                                  "lr": self.lr})}))
+
+
+def resolve_device(name: str) -> torch.device:
+    """The torch device for ``--device`` (auto: cuda when available, else cpu)."""
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cuda" and not torch.cuda.is_available():
+        raise RunError("--device cuda: torch sees no CUDA device (a CPU build of torch, or "
+                       "no GPU); use --device cpu or auto")
+    if name not in ("cpu", "cuda"):
+        raise RunError(f"--device must be auto, cpu or cuda, got {name!r}")
+    return torch.device(name)
 
 
 def epoch_order(n_train: int, seed: int, epoch: int, epoch_samples: int) -> np.ndarray:
@@ -145,6 +160,7 @@ def _train_epoch(model: Frontnet, optimiser: torch.optim.Optimizer, dataset: Dat
                  progress: bool) -> np.ndarray:
     """One epoch of optimisation; returns the mean training L1 per output (4,)."""
     model.train()
+    device = next(model.parameters()).device
     _seed_epoch(config.seed, epoch)
     order = train_idx[epoch_order(len(train_idx), config.seed, epoch, config.epoch_samples)]
     total = np.zeros(len(OUTPUTS))
@@ -162,12 +178,12 @@ def _train_epoch(model: Frontnet, optimiser: torch.optim.Optimizer, dataset: Dat
             batch = augment_batch(frames, labels, state, offset, model.state_size,
                                   dataset.focal_px, batch_generator(config.seed, epoch, b),
                                   config.augment)
-        images = batch.images.contiguous(memory_format=torch.channels_last)
-        l1 = (model(images, batch.state) - batch.labels).abs().mean(dim=0)
+        images = batch.images.to(device).contiguous(memory_format=torch.channels_last)
+        l1 = (model(images, batch.state.to(device)) - batch.labels.to(device)).abs().mean(dim=0)
         optimiser.zero_grad(set_to_none=True)
         l1.mean().backward()
         optimiser.step()
-        l1 = l1.detach().numpy()
+        l1 = l1.detach().cpu().numpy()
         total += l1 * len(idx)
         bar.set_postfix(l1=f"{l1.mean():.3f}")
     return total / len(order)
@@ -211,7 +227,10 @@ def train(config: TrainConfig, *, command: list[str] | None = None,
            math.inf if config.max_minutes is None else config.max_minutes) <= 0:
         raise RunError("epochs, batch size, epoch samples and max minutes must be positive")
     torch.set_num_threads(config.threads)
-    torch.use_deterministic_algorithms(True)
+    device = resolve_device(config.device)
+    # Deterministic on the CPU; on CUDA, deterministic kernels need a cuBLAS workspace
+    # setting made before CUDA starts, so a GPU run is repeatable only to rounding.
+    torch.use_deterministic_algorithms(device.type == "cpu")
     dataset = open_dataset(config.data)
     dataset.verify()
     train_idx, val_idx = dataset.split("train"), dataset.split("val")
@@ -225,6 +244,7 @@ def train(config: TrainConfig, *, command: list[str] | None = None,
     model = build_model(config.model, config.state_size).to(memory_format=torch.channels_last)
     if config.init is not None:
         _load_init(model, config.init)
+    model.to(device)
     optimiser = torch.optim.Adam(model.parameters(), lr=config.lr)
     scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(
         optimiser, mode="min", factor=LR_FACTOR, patience=LR_PATIENCE, threshold=IMPROVEMENT)
@@ -232,7 +252,7 @@ def train(config: TrainConfig, *, command: list[str] | None = None,
     run = {"epoch": 0, "best": math.inf, "best_epoch": 0, "history": [], "stopped": None}
     if checkpoint_path.exists():
         try:
-            saved = torch.load(checkpoint_path, map_location="cpu", weights_only=True)
+            saved = torch.load(checkpoint_path, map_location=device, weights_only=True)
         except Exception as exc:  # torch raises many types for a damaged file
             raise RunError(f"{checkpoint_path}: unreadable checkpoint "
                            f"({type(exc).__name__}); remove it to start over") from None
@@ -308,6 +328,7 @@ def _write_manifest(config: TrainConfig, dataset: Dataset, run: dict, stopped: s
                      "max_epochs": config.epochs, "max_minutes": config.max_minutes,
                      "lr": config.lr, "lr_factor": LR_FACTOR, "lr_patience": LR_PATIENCE,
                      "patience": PATIENCE, "threads": config.threads,
+                     "device": str(resolve_device(config.device)),
                      "augment": config.identity(dataset)["augment"]},
         **({} if config.init is None else {"init": _init_record(Path(config.init))}),
         "stopped": stopped,

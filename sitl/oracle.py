@@ -35,9 +35,14 @@ def base_pose(truth: DroneTruth, camera_offset: Vec3, head: Vec3, head_yaw: floa
 
 
 class OracleGap8:
-    def __init__(self, endpoint: Endpoint, model: int = mavlink.STATEFLY_MODEL_STATELESS) -> None:
+    """``constant_phi_rad``: report this phi instead of the true one, as a CNN that ignores
+    the facing would (the follow's facing tests); None: the truth."""
+
+    def __init__(self, endpoint: Endpoint, model: int = mavlink.STATEFLY_MODEL_STATELESS,
+                 constant_phi_rad: float | None = None) -> None:
         self.endpoint = endpoint
         self.model = model
+        self.constant_phi_rad = constant_phi_rad
         self._pending: list[tuple[int, int, tuple[float, float, float, float]]] = []
         self._frame_seq = 0
         self.sent = 0
@@ -52,6 +57,7 @@ class OracleGap8:
                 math.nan, seq, INFERENCE_NS // 1000, self.model, 1)
             self.sent += 1
         pose = base_pose(truth, camera_offset, head, head_yaw)
-        self._pending = [(t_ns, self._frame_seq, pose)]
+        sent = pose if self.constant_phi_rad is None else (*pose[:3], self.constant_phi_rad)
+        self._pending = [(t_ns, self._frame_seq, sent)]
         self._frame_seq += 1
         return pose

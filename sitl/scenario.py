@@ -47,6 +47,9 @@ Schema (every table and key optional; defaults are the Crazyflie's and the paper
     pilot = "flight"               # "flight": the STM32 stack on its sensors; "test": the
                                    # truth-fed test pilot (scaffolding for sitl's own tests)
     estimator = "kalman"           # or "mahony" (attitude only: no x/y hold)
+    facing = "anchored"            # the follow's use of phi: "anchored" (held in world,
+                                   # moved on a sustained turn; flight/facing.py) or
+                                   # "direct" (the Frontnet app: every phi as it comes)
 
     [log]
     truth_rate_hz = 100.0          # /truth/*, /tf, /control/motors
@@ -156,6 +159,7 @@ class FlightSetup:
     #: Who flies: the ``flight/`` stack on its sensors, or the truth-fed test pilot.
     pilot: Literal["flight", "test"] = "flight"
     estimator: Literal["kalman", "mahony"] = "kalman"
+    facing: Literal["anchored", "direct"] = "anchored"
 
 
 @dataclass(frozen=True)

@@ -13,6 +13,8 @@ from collections.abc import Callable
 
 from flight.app import FlightApp, FlightConfig
 from flight.commander import MissionPlan
+from flight.facing import FacingConfig
+from flight.follow import FollowConfig
 from link.dialect import statefly as mavlink
 from link.endpoint import Endpoint
 from link.ids import STM32_COMPONENT, SYSTEM_ID
@@ -45,7 +47,9 @@ class Stm32:
         now = lambda: wire.now_ns  # noqa: E731 - the STM32's clock is simulated time
         self.endpoint = Endpoint(self.rx, system_id=SYSTEM_ID, component_id=STM32_COMPONENT,
                                  clock=now, unix_time_ns=lambda: SIM_EPOCH_UNIX_NS + wire.now_ns)
-        self.app = FlightApp(mission_plan(scenario), FlightConfig(estimator=scenario.flight.estimator),
+        follow = FollowConfig(facing=FacingConfig(mode=scenario.flight.facing))
+        self.app = FlightApp(mission_plan(scenario),
+                             FlightConfig(estimator=scenario.flight.estimator, follow=follow),
                              link=self.endpoint)
         #: Called with each subject pose the STM32 received, ``(capture_ns, x, y, z, phi)``
         #: (the world scores them against the truth at capture).

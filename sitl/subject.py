@@ -70,11 +70,25 @@ TORSO_ABOVE_SHOULDER = 0.015  # top of the trunk (trapezius) above the shoulder 
 TORSO_PELVIS_OVERLAP = 0.020  # torso box reaches this far into the pelvis box: no gap
 HAIR_OFFSET = (-0.012, 0.0, 0.006)  # hair ellipsoid centre from the head centre (back, up)
 HAIR_SCALE = (1.02, 1.04, 0.96)     # hair semi-axes over head semi-axes
+# Face and shirt front: what tells the front from the back at the camera's resolution (a
+# head 1.3 m away is ~16 px high). Eyes and brows as one dark band across the upper face,
+# a nose, and a contrasting panel on the shirt's front (a print, an open jacket), each in
+# the head's or the torso's own frame, as fractions of the head semi-axes or torso size.
+EYES_CENTRE = (0.80, 0.0, 0.22)     # of the head semi-axes (x forward, z up)
+EYES_RADII = (0.30, 0.72, 0.16)
+NOSE_CENTRE = (0.92, 0.0, -0.12)
+NOSE_RADII = (0.22, 0.16, 0.26)
+FRONT_PANEL_WIDTH = 0.55            # of the torso width
+FRONT_PANEL_HEIGHT = 0.70           # of the torso height, centred a little above its middle
+FRONT_PANEL_RAISE = 0.08            # of the torso height
+FRONT_PANEL_DEPTH = 0.006           # of H: proud of the chest
 
 # Arm pose (rad about the subject's +y, negative = forward): relaxed standing arms hang
 # with a slight elbow bend; kneeling, the hands come forward to rest over the thighs.
-UPPER_ARM_SWING = (0.0, math.radians(-15.0))  # standing, kneeling
-FOREARM_SWING = (math.radians(-10.0), math.radians(-60.0))
+# Standing, the forearms come forward too (hands held in front, as a person does who
+# watches a drone), so that the arms also tell the front from the back from the side.
+UPPER_ARM_SWING = (math.radians(-5.0), math.radians(-15.0))  # standing, kneeling
+FOREARM_SWING = (math.radians(-40.0), math.radians(-60.0))
 # Posture at which the knees reach the floor (the kneel's first phase, see _leg_rotations).
 KNEES_DOWN_POSTURE = 0.75
 
@@ -91,6 +105,8 @@ class SubjectSpec:
     sleeve_rgb: RGB                 # forearms (= skin_rgb for short sleeves)
     trousers_rgb: RGB               # pelvis and legs
     shoes_rgb: RGB
+    #: The shirt's front panel; None = the shirt's colour contrasted (`contrast_rgb`).
+    front_rgb: RGB | None = None
     build: float = 1.0              # scales widths, depths, limb radii; 1 = average
     # Kneeling style: how far the thighs lean back from vertical, seat toward the heels.
     # 0 is a tall kneel (head drops 0.285·H − knee radius, about 0.45 m at 1.75 m); 40°
@@ -106,8 +122,10 @@ class SubjectSpec:
             raise ValueError("kneel_thigh_lean_rad must be in [0, 60°], "
                              f"got {self.kneel_thigh_lean_rad}")
         for name in ("skin_rgb", "hair_rgb", "shirt_rgb", "sleeve_rgb", "trousers_rgb",
-                     "shoes_rgb"):
+                     "shoes_rgb", "front_rgb"):
             rgb = getattr(self, name)
+            if rgb is None and name == "front_rgb":
+                continue
             if len(rgb) != 3 or not all(0.0 <= c <= 1.0 for c in rgb):
                 raise ValueError(f"{name} must be three values in [0, 1], got {rgb}")
 
@@ -130,6 +148,14 @@ _BUILTIN_SUBJECTS: dict[int, SubjectSpec] = {
     )
 }
 BUILTIN_SUBJECT_IDS: tuple[int, ...] = tuple(sorted(_BUILTIN_SUBJECTS))
+
+
+def contrast_rgb(rgb: RGB) -> RGB:
+    """A colour that stands out against `rgb` in a mono camera: half as bright for a light
+    colour, halfway to white for a dark one (the split at a mean of 0.45)."""
+    if sum(rgb) / 3 > 0.45:
+        return tuple(0.5 * c for c in rgb)
+    return tuple(0.5 + 0.5 * c for c in rgb)
 
 
 def builtin_subject(subject_id: int) -> SubjectSpec:
@@ -207,8 +233,8 @@ class Ellipsoid:
 class Body:
     """The posed body in world: every primitive a renderer draws, and the head truth."""
 
-    ellipsoids: tuple[Ellipsoid, ...]   # head, hair
-    boxes: tuple[Box, ...]              # torso, pelvis, feet
+    ellipsoids: tuple[Ellipsoid, ...]   # head, hair, eyes, nose
+    boxes: tuple[Box, ...]              # torso, pelvis, shirt front, feet
     capsules: tuple[Capsule, ...]       # neck, arms, hands, legs
     head_position: Vec3                 # head centre, world (m)
     head_yaw: float                     # facing yaw, world (rad)
@@ -254,6 +280,14 @@ def _leg_rotations(p: float, lean: float, r_knee: float, r_ankle: float, shank_l
     return (-u * lean,
             _shank_rot_on_floor(foot, r_knee, r_ankle, shank_len, heel, toe, below, above),
             foot)
+
+
+def _face_part(name: str, head_z: float, head_radii: Vec3, centre: Vec3, radii: Vec3,
+               rgb: RGB) -> tuple:
+    """An ellipsoid on the face, placed and sized in head semi-axes (subject frame)."""
+    return (name, (centre[0] * head_radii[0], centre[1] * head_radii[1],
+                   head_z + centre[2] * head_radii[2]),
+            tuple(r * a for r, a in zip(radii, head_radii)), (1.0, 0.0, 0.0, 0.0), rgb)
 
 
 # The cached, posture-only body stores each part as a plain tuple in its dataclass's field
@@ -329,6 +363,16 @@ def _local_body(spec: SubjectSpec, posture: float) -> _LocalBody:
          (TRUNK_DEPTH * h * b, HIP_WIDTH * h * b, (PELVIS_ABOVE_HIP + PELVIS_BELOW_HIP) * h),
          (1.0, 0.0, 0.0, 0.0), spec.trousers_rgb),
     ]
+    torso_h = torso_top - torso_bottom
+    panel_depth = FRONT_PANEL_DEPTH * h
+    boxes.append((
+        "shirt_front",
+        (TRUNK_DEPTH * h * b / 2 + panel_depth / 2, 0.0,
+         (torso_top + torso_bottom) / 2 + FRONT_PANEL_RAISE * torso_h),
+        (panel_depth, FRONT_PANEL_WIDTH * 2 * (shoulder_y - r_shoulder),
+         FRONT_PANEL_HEIGHT * torso_h),
+        (1.0, 0.0, 0.0, 0.0),
+        spec.front_rgb if spec.front_rgb is not None else contrast_rgb(spec.shirt_rgb)))
     foot_q = _pitch_quat(foot_rot)
     for side, sign in (("l", 1.0), ("r", -1.0)):
         y_leg, y_arm = sign * hip_y, sign * shoulder_y
@@ -361,6 +405,9 @@ def _local_body(spec: SubjectSpec, posture: float) -> _LocalBody:
          (head_radii[0] * HAIR_SCALE[0], head_radii[1] * HAIR_SCALE[1],
           head_radii[2] * HAIR_SCALE[2]),
          (1.0, 0.0, 0.0, 0.0), spec.hair_rgb),
+        _face_part("eyes", head_z, head_radii, EYES_CENTRE, EYES_RADII,
+                   tuple(0.35 * c for c in spec.hair_rgb)),
+        _face_part("nose", head_z, head_radii, NOSE_CENTRE, NOSE_RADII, spec.skin_rgb),
     )
     return _LocalBody(ellipsoids, tuple(boxes), tuple(capsules), head_z)
 

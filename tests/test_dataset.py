@@ -102,17 +102,29 @@ def test_distributions():
     state = np.concatenate([p[2] for p in parts])
     scenes = [s for p in parts for s in p[4]]
     dist = np.hypot(labels[:, 0], labels[:, 1])
-    assert 0.5 - 1e-3 <= dist.min() < 1.0 and 6.5 < dist.max() <= 7.0 + 1e-3
+    assert 0.5 - 1e-3 <= dist.min() < 1.0 and 6.0 < dist.max() <= 7.0 + 1e-3
+    # Weighted to the flight's envelope (0.6-2.5 m): ~60 % + the uniform part's share.
+    envelope = (dist >= 0.6) & (dist <= 2.5)
+    assert 0.6 < envelope.mean() < 0.8
     bearing = np.degrees(np.arctan2(labels[:, 1], labels[:, 0]))
     assert bearing.min() < -35 and bearing.max() > 35 and np.abs(bearing).max() < 50
+    assert np.mean(np.abs(bearing) < 10) > 0.28     # the follow's centred views (~0.39)
     pitch, roll = np.degrees(state[:, 0]), np.degrees(state[:, 1])
-    assert -20 <= pitch.min() < -17 and 17 < pitch.max() <= 20
+    assert -20 <= pitch.min() < -15 and 15 < pitch.max() <= 20
+    assert 0.4 < np.mean(np.abs(pitch) < 6) < 0.75
     assert -10 <= roll.min() < -8 and 8 < roll.max() <= 10
     phi = labels[:, 3]
-    assert phi.min() < -2.8 and phi.max() > 2.8
-    assert np.histogram(phi, 4, (-np.pi, np.pi))[0].min() > 40
+    assert phi.min() < -2.8 and phi.max() > 2.8     # all around is kept
+    # Facing the camera: phi is relative to the drone's heading, the camera's line of
+    # sight is off it by the bearing.
+    off_sight = np.remainder(phi - np.radians(bearing) + np.pi, 2 * np.pi) - np.pi
+    facing_camera = np.mean(np.abs(off_sight) <= np.radians(45) + 1e-4)
+    assert 0.65 < facing_camera < 0.85              # 0.7 + the uniform part's share
     heights = np.array([cam.position[2] for _, cam, _, _ in scenes])
-    assert 0.25 < heights.min() < 0.45 and 1.65 < heights.max() < 1.85
+    assert 0.25 < heights.min() < 0.45 and 1.9 < heights.max() < 2.25
+    # In the envelope the drone is near the head's height, or above it (a kneeling head).
+    z = labels[envelope, 2]
+    assert np.mean(np.abs(z) < 0.4) > 0.55 and np.mean(z < -0.4) > 0.08
     posture = np.array([s.pose.posture for s, _, _, _ in scenes])
     assert 0.2 < np.mean(posture == 0.0) < 0.4 and 0.1 < np.mean(posture == 1.0) < 0.3
     inner = posture[(posture > 0) & (posture < 1)]
