@@ -107,7 +107,7 @@ def predict(model: Frontnet, dataset: Dataset, indices: np.ndarray,
         batch = central_batch(dataset.frames(idx), dataset.labels[idx], dataset.state[idx],
                               dataset.window_offset[idx], model.state_size)
         images = batch.images.to(device).contiguous(memory_format=torch.channels_last)
-        out.append(model(images, batch.state.to(device)).cpu().numpy())
+        out.append(model(images, on_device(batch.state, device)).cpu().numpy())
     return np.concatenate(out) if out else np.empty((0, len(OUTPUTS)), np.float32)
 
 
@@ -140,3 +140,8 @@ def evaluate(model: Frontnet, dataset: Dataset, split: str = "test") -> dict:
         str(s): regression_metrics(prediction[subjects == s], target[subjects == s])
         for s in np.unique(subjects)}
     return result
+
+
+def on_device(tensor: torch.Tensor | None, device: torch.device) -> torch.Tensor | None:
+    """``tensor`` on ``device``; None (a stateless model's state) stays None."""
+    return None if tensor is None else tensor.to(device)

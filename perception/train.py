@@ -66,7 +66,7 @@ from tqdm import tqdm
 
 from perception.augment import AugmentConfig, augment_batch, batch_generator, central_batch
 from perception.data import OUTPUTS, Dataset, open_dataset, sha256_file
-from perception.evaluate import evaluate, load_model, predict, save_model
+from perception.evaluate import evaluate, load_model, on_device, predict, save_model
 from perception.models import Frontnet, build_model
 
 BATCH_SIZE = 64
@@ -179,7 +179,7 @@ def _train_epoch(model: Frontnet, optimiser: torch.optim.Optimizer, dataset: Dat
                                   dataset.focal_px, batch_generator(config.seed, epoch, b),
                                   config.augment)
         images = batch.images.to(device).contiguous(memory_format=torch.channels_last)
-        l1 = (model(images, batch.state.to(device)) - batch.labels.to(device)).abs().mean(dim=0)
+        l1 = (model(images, on_device(batch.state, device)) - batch.labels.to(device)).abs().mean(dim=0)
         optimiser.zero_grad(set_to_none=True)
         l1.mean().backward()
         optimiser.step()

@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from flight.follow import FollowConfig
 from link.endpoint import Endpoint
 from link.ids import GAP8_COMPONENT, SYSTEM_ID
 from link.wire import SimWire
@@ -71,8 +72,9 @@ CRASH_TILT_RAD = math.radians(60.0)
 DRONE_RADIUS_M = 0.08
 PERSON_RADIUS_M = 0.2
 HEAD_TOP_M = 0.12
-#: The paper's follow distance: 1.3 m in front of the subject (REFERENCE §5).
-FOLLOW_DISTANCE_M = 1.3
+#: The paper's follow distance: 1.3 m in front of the subject (REFERENCE §5), as the
+#: flight stack flies it; written to the log's metadata for the analysis tools.
+FOLLOW_DISTANCE_M = FollowConfig().distance_m
 IDENTITY_Q = (1.0, 0.0, 0.0, 0.0)
 #: Camera frames: the GAP8 runs at 48 frames/s, limited by its 20.8 ms inference.
 CAMERA_RATE_HZ = 48.0
@@ -183,7 +185,8 @@ class World:
         if log_path is not None:
             meta = {"scenario": scenario.to_dict(), "subject": scenario.subject.id,
                     "model": self.model_name,
-                    "seed": scenario.seed, **(metadata or {})}
+                    "seed": scenario.seed, "follow_distance_m": FOLLOW_DISTANCE_M,
+                    **(metadata or {})}
             self.log = FlightLogWriter(log_path, meta)
         if self._perception is not None:
             # Last, so a world that failed to build leaves the node idle: it loads its

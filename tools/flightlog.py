@@ -256,7 +256,7 @@ def _level_name(level: Any) -> str:
         return str(level)
 
 
-def _event(log_ns: int, message: Mapping[str, Any]) -> Event:
+def event_of(log_ns: int, message: Mapping[str, Any]) -> Event:
     return Event(_stamp_ns(message, log_ns), _level_name(message.get("level")),
                  str(message.get("name", "")), str(message.get("message", "")))
 
@@ -314,7 +314,7 @@ def log_info(log: FlightLog) -> LogInfo:
         first[topic] = min(first.get(topic, t_ns), t_ns)
         last[topic] = max(last.get(topic, t_ns), t_ns)
         if topic == "/events":
-            events.append(_event(t_ns, message))
+            events.append(event_of(t_ns, message))
     events.sort(key=lambda e: e.t_ns)
     topics = [TopicInfo(name, t.schema_name, t.message_count, first.get(name), last.get(name))
               for name, t in summary.topics.items()]
@@ -578,12 +578,12 @@ class FollowSeries:
     enabled_ns: int | None
 
 
-def _position(message: Mapping[str, Any]) -> list[float]:
+def position_of(message: Mapping[str, Any]) -> list[float]:
     p = message["pose"]["position"]
     return [float(p["x"]), float(p["y"]), float(p["z"])]
 
 
-def _yaw(message: Mapping[str, Any]) -> float:
+def yaw_of(message: Mapping[str, Any]) -> float:
     q = message["pose"]["orientation"]
     # Yaw of a unit quaternion (ZYX), valid for any roll and pitch.
     return math.atan2(2.0 * (q["w"] * q["z"] + q["x"] * q["y"]),
@@ -597,27 +597,36 @@ def true_target(head: Sequence[float], facing_yaw: float, distance_m: float) -> 
             head[1] + distance_m * math.sin(facing_yaw), head[2]]
 
 
+def follow_distance_m(meta: FlightMeta) -> float:
+    """The follow distance the flight flew to (m): the log's ``follow_distance_m``
+    metadata, else the flight stack's default (the paper's 1.3 m)."""
+    logged = meta.metadata.get("follow_distance_m")
+    if logged is not None:
+        value = _json_value(logged)
+        if isinstance(value, (int, float)) and math.isfinite(value) and value > 0:
+            return float(value)
+    from flight.follow import FollowConfig  # filterpy is slow to import: only if needed
+
+    return FollowConfig().distance_m
+
+
 def read_follow(log: FlightLog, meta: FlightMeta,
                 target: Literal["truth", "follow"] = "truth") -> FollowSeries:
     """The drone (``/truth/drone``), the target (module docstring) and t = 0."""
     target_topic = "/truth/subject" if target == "truth" else "/follow/target"
-    distance_m = 0.0
-    if target == "truth":
-        from flight.follow import FollowConfig  # the flight stack's 1.3 m; filterpy is slow
-
-        distance_m = FollowConfig().distance_m
+    distance_m = follow_distance_m(meta) if target == "truth" else 0.0
     drone: list[tuple[int, list[float]]] = []
     goal: list[tuple[int, list[float]]] = []
     events: list[Event] = []
     for topic, t_ns, m in log.messages(("/truth/drone", target_topic, "/events")):
         if topic == "/truth/drone":
-            drone.append((t_ns, _position(m)))
+            drone.append((t_ns, position_of(m)))
         elif topic == target_topic:
-            point = _position(m)
-            goal.append((t_ns, true_target(point, _yaw(m), distance_m)
+            point = position_of(m)
+            goal.append((t_ns, true_target(point, yaw_of(m), distance_m)
                          if target == "truth" else point))
         else:
-            events.append(_event(t_ns, m))
+            events.append(event_of(t_ns, m))
     drone.sort(key=lambda s: s[0])
     goal.sort(key=lambda s: s[0])
     events.sort(key=lambda e: e.t_ns)
@@ -869,7 +878,7 @@ def export_csv(log: FlightLog, out_dir: str | os.PathLike[str],
         written["perception.csv"] = _write_csv(out / "perception.csv", *_perception_table(
             by_topic["/perception/prediction"], by_topic.get("/perception/truth", [])))
     if by_topic.get("/events"):
-        events = sorted(((_event(t, m), t) for t, m in by_topic["/events"]),
+        events = sorted(((event_of(t, m), t) for t, m in by_topic["/events"]),
                         key=lambda e: (e[0].t_ns, e[1]))
         written["events.csv"] = _write_csv(
             out / "events.csv", ["t_ns", "log_time_ns", "level", "name", "message"],

@@ -27,6 +27,7 @@ from tqdm import tqdm
 
 from perception.data import OUTPUTS
 from tools import flightlog as fl
+from tools import hold
 from tools.logreader import FlightLog, LogError, open_log
 
 PROG = "flightlog"
@@ -212,6 +213,20 @@ def cmd_mae(args: argparse.Namespace) -> int:
     return 0
 
 
+# --- hold ---------------------------------------------------------------------------------
+
+
+def cmd_hold(args: argparse.Namespace) -> int:
+    flights = _each_log(args.paths, lambda log: hold.flight_hold(log, str(log.path)))
+    groups = hold.group_hold(flights, args.by)
+    if args.json:
+        _print_json({"by": list(args.by), "flights": [f.to_dict() for f in flights],
+                     "groups": [g.to_dict() for g in groups]})
+    else:
+        print(hold.format_hold_table(flights, groups, args.by))
+    return 0
+
+
 # --- compare ------------------------------------------------------------------------------
 
 
@@ -387,6 +402,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--models", **models)
     p.add_argument("--json", action="store_true", help="per flight and per group: mae and n")
     p.set_defaults(func=cmd_mae)
+
+    p = sub.add_parser("hold", help="follow quality: reach, steady error, orbit, crashes",
+                       description="Does the drone reach 1.3 m in front of the true head and "
+                                   "stay there? Per flight and group: time to first reach "
+                                   f"{hold.REACH_M:g} m, mean horizontal and vertical error "
+                                   f"over the last {hold.STEADY_S:g} s, orbit around the "
+                                   "subject after the reach, closest range, crash.")
+    p.add_argument("paths", **paths)
+    p.add_argument("--by", type=_group_keys, default=fl.DEFAULT_GROUP_BY, metavar="KEYS",
+                   help=f"comma-separated group keys from {','.join(fl.GROUP_KEYS)} "
+                        f"(default: {','.join(fl.DEFAULT_GROUP_BY)})")
+    p.add_argument("--json", action="store_true", help="per flight and per group, as JSON")
+    p.set_defaults(func=cmd_hold)
 
     p = sub.add_parser("plot", help="the paper's in-field figure",
                        description="Per scenario, horizontal distance and vertical delta of "
