@@ -21,14 +21,14 @@ these inputs and the link; it never imports ``sitl/``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 from flight.commander import Commander, Event, FailsafeConfig, MissionPlan
 from flight.controller.cascade import CascadeController
 from flight.controller.gains import ControllerGains
 from flight.estimator.base import make_estimator
-from flight.follow import FollowConfig, Follower, SubjectPose
+from flight.follow import FollowConfig, Follower, SubjectPose, plausible
 from flight.messages import (
     Control,
     FlowReading,
@@ -69,6 +69,8 @@ class FlightApp:
         self.motors = MotorCommand((0, 0, 0, 0))
         #: SUBJECT_POSE fields as received since the last :meth:`drain_poses` (for the log).
         self.pose_frames: list[dict] = []
+        #: SUBJECT_POSE frames that passed the CRC but not the plausibility check.
+        self.poses_rejected = 0
         self._link_valid_ns: int | None = None
 
     # -- sensor inputs ------------------------------------------------------------------------
@@ -118,7 +120,11 @@ class FlightApp:
                 continue
             f = frame.fields()
             pose = SubjectPose(f["capture_time_usec"] * 1000, f["x"], f["y"], f["z"], f["phi"],
-                               bool(f["valid"]) and all(math.isfinite(f[k]) for k in "xyz"))
+                               bool(f["valid"]))
+            if pose.valid and not plausible(pose, self.config.follow):
+                # Garbage that passed the CRC: counted, and treated as a missing pose.
+                self.poses_rejected += 1
+                pose = replace(pose, valid=False)
             self.pose_frames.append(f)
             self.follower.subject_pose(pose)
 

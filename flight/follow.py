@@ -67,6 +67,20 @@ class FollowConfig:
     min_height_m: float = 0.3
     max_height_m: float = 2.0
     facing: FacingConfig = FacingConfig()
+    #: A pose beyond these is implausible and treated as missing (MAVLink's 16-bit CRC
+    #: lets about one corrupted frame in 65,536 through): the head must be in front of the
+    #: camera (x > 0), within ``max_range_m`` horizontally (the datasets reach 7 m) and
+    #: ``max_height_offset_m`` vertically (a room's height), phi within ±π.
+    max_range_m: float = 8.0
+    max_height_offset_m: float = 4.0
+
+
+def plausible(pose: SubjectPose, config: FollowConfig) -> bool:
+    """Whether a received pose could be a real prediction (limits in :class:`FollowConfig`);
+    NaN and infinities are not."""
+    x, y, z, phi = pose.x, pose.y, pose.z, pose.phi
+    return (0.0 < x and math.hypot(x, y) <= config.max_range_m
+            and abs(z) <= config.max_height_offset_m and abs(phi) <= math.pi)
 
 
 class _ConstantVelocity:

@@ -195,7 +195,25 @@ def _format_eval(result: dict) -> str:
     lines = [f"split {result['split']} (central window, real state; MAE in m, phi in rad "
              f"with wrapped errors)"]
     lines += ["  ".join(c.rjust(w) for c, w in zip(r, widths)) for r in rows]
+    envelope = result.get("envelope")
+    if envelope is not None:
+        lines += ["", _format_envelope(envelope)]
     return "\n".join(lines)
+
+
+def _format_envelope(m: dict) -> str:
+    from perception.data import OUTPUTS
+    from perception.evaluate import ENVELOPE_DISTANCE_M
+
+    lo, hi = ENVELOPE_DISTANCE_M
+    head = f"envelope ({lo:g}-{hi:g} m, facing the camera ±45°): n {m['n']}"
+    if not m["n"]:
+        return head + " (no samples)"
+    rows = [("", *OUTPUTS), ("MAE", *(f"{m['mae'][o]:.3f}" for o in OUTPUTS)),
+            ("bias", *(f"{m['bias'][o]:+.3f}" for o in OUTPUTS))]
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    return "\n".join([head + f", phi slope against the true phi {_fmt(m['phi_slope'])}"]
+                     + ["  ".join(c.rjust(w) for c, w in zip(r, widths)) for r in rows])
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
@@ -215,7 +233,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
         from perception.dataset import held_out_samples
         from perception.evaluate import evaluate_arrays
 
-        frames, labels, state = held_out_samples(args.n, args.seed)
+        frames, labels, state = held_out_samples(args.n, args.seed,
+                                                 envelope=args.set == "envelope")
         result = evaluate_arrays(model, frames, labels, state, CENTRAL_OFFSET)
         result.update(split="test", seed=args.seed)
     print(json.dumps(result) if args.json else _format_eval(result))
@@ -385,9 +404,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=seed, default=1, metavar="S",
                    help="without --data: the dataset seed to render them from (default 1, "
                         "the shipped models')")
+    p.add_argument("--set", choices=("all", "envelope"), default="all",
+                   help="without --data: render N held-out samples all around (default), or "
+                        "N of the flight's envelope; the envelope's metrics are printed for "
+                        "either")
     p.add_argument("--json", action="store_true",
                    help='print {"r2": {x, y, z, phi}, "mae": {...}, "n": N, "split": ..., '
-                        '"per_subject": {id: {...}}}')
+                        '"per_subject": {id: {...}}, "envelope": {"mae", "bias", "phi_slope", '
+                        '"n"}}')
     p.add_argument("--threads", type=_positive(int), default=2, metavar="T")
     p.set_defaults(func=cmd_eval)
 

@@ -238,14 +238,20 @@ def meta() -> dict:
     }
 
 
-def held_out_samples(n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """At least ``n`` samples of the held-out test subjects only (frames, labels, state),
-    rendered from the first chunks of the dataset of ``seed`` (so they are that dataset's
-    own test samples)."""
+def held_out_samples(n: int, seed: int, envelope: bool = False
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``n`` samples of the held-out test subjects only (frames, labels, state), rendered
+    from the first chunks of the dataset of ``seed`` (so they are that dataset's own test
+    samples); with ``envelope``, only those in the flight's envelope
+    (``perception.evaluate.envelope_mask``)."""
+    from perception.evaluate import envelope_mask
+
     parts, count, index = [], 0, 0
     while count < n:
         frames, labels, state, subject = generate_chunk(seed, index, CHUNK)
         test = np.isin(subject, TEST_SUBJECTS)
+        if envelope:
+            test &= envelope_mask(labels)
         parts.append((frames[test], labels[test], state[test]))
         count += int(test.sum())
         index += 1

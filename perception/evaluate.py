@@ -9,6 +9,14 @@ Inputs are what the drone sees in flight: the central 96-row window and the real
   SS_tot uses the plain mean of the wrapped labels (the paper's offline metric). A constant
   output (SS_tot = 0) has no R²: None.
 
+The flight's envelope (issue 12): the named held-out set ``envelope`` is the samples whose
+head lies 0.7-2 m away horizontally (:data:`ENVELOPE_DISTANCE_M`) with the subject facing
+the camera within ±45° (:data:`ENVELOPE_FACING_RAD`, phi less the bearing of the head,
+since phi is relative to the drone's heading): what a following drone sees. On it
+:func:`envelope_metrics` gives MAE, bias (mean signed error) per output and phi's slope
+against the true phi (least squares; 1 for a model that sees the facing, 0 for one that
+ignores it), beside the all-around metrics.
+
 Also the model file format (``model.pt``, written by training): a ``torch.save`` of
 ``{"format": MODEL_FORMAT, "model": name, "state_size": s, "state_dict": ...}`` with
 s = 0 for the stateless model, loadable with ``torch.load(weights_only=True)``.
@@ -27,6 +35,8 @@ from perception.data import OUTPUTS, Dataset, wrap_angle
 from perception.models import MODEL_NAMES, Frontnet, build_model
 
 MODEL_FORMAT = "statefly-frontnet-model/1"
+ENVELOPE_DISTANCE_M = (0.7, 2.0)
+ENVELOPE_FACING_RAD = np.radians(45.0)
 EVAL_BATCH = 256
 
 
@@ -94,6 +104,36 @@ def regression_metrics(prediction: np.ndarray, target: np.ndarray) -> dict:
     }
 
 
+def envelope_mask(labels: np.ndarray) -> np.ndarray:
+    """Which samples (N x 4 labels) lie in the flight's envelope (module docstring)."""
+    labels = np.asarray(labels, dtype=np.float64)
+    distance = np.hypot(labels[:, 0], labels[:, 1])
+    off_sight = wrap_angle(labels[:, 3] - np.arctan2(labels[:, 1], labels[:, 0]))
+    return ((distance >= ENVELOPE_DISTANCE_M[0]) & (distance <= ENVELOPE_DISTANCE_M[1])
+            & (np.abs(off_sight) <= ENVELOPE_FACING_RAD))
+
+
+def envelope_metrics(prediction: np.ndarray, target: np.ndarray) -> dict:
+    """``{"mae", "bias": {x, y, z, phi}, "phi_slope", "n"}`` on the envelope samples of N x 4
+    predictions and labels (phi errors wrapped; no slope for fewer than two samples)."""
+    inside = envelope_mask(target)
+    prediction = np.asarray(prediction, dtype=np.float64)[inside]
+    target = np.asarray(target, dtype=np.float64)[inside]
+    error = prediction - target
+    error[:, 3] = wrap_angle(error[:, 3])
+    n = int(len(target))
+    slope = None
+    if n >= 2 and np.ptp(target[:, 3]) > 0:
+        # The predicted phi next to the truth, so a wrap does not fake a slope.
+        predicted_phi = target[:, 3] + error[:, 3]
+        slope = float(np.polyfit(target[:, 3], predicted_phi, 1)[0])
+    mean = (lambda a: {o: float(v) for o, v in zip(OUTPUTS, a)}) if n else (
+        lambda a: {o: None for o in OUTPUTS})
+    return {"mae": mean(np.abs(error).mean(axis=0) if n else None),
+            "bias": mean(error.mean(axis=0) if n else None),
+            "phi_slope": slope, "n": n}
+
+
 @torch.no_grad()
 def predict(model: Frontnet, dataset: Dataset, indices: np.ndarray,
             batch_size: int = EVAL_BATCH) -> np.ndarray:
@@ -124,7 +164,9 @@ def evaluate_arrays(model: Frontnet, frames: np.ndarray, labels: np.ndarray,
                               np.full(len(frames[sl]), window_top), model.state_size)
         out.append(model(batch.images.contiguous(memory_format=torch.channels_last),
                           batch.state).numpy())
-    return regression_metrics(np.concatenate(out), labels)
+    prediction = np.concatenate(out)
+    return {**regression_metrics(prediction, labels),
+            "envelope": envelope_metrics(prediction, labels)}
 
 
 def evaluate(model: Frontnet, dataset: Dataset, split: str = "test") -> dict:
@@ -136,6 +178,7 @@ def evaluate(model: Frontnet, dataset: Dataset, split: str = "test") -> dict:
     subjects = dataset.subject[indices]
     result = regression_metrics(prediction, target)
     result["split"] = split
+    result["envelope"] = envelope_metrics(prediction, target)
     result["per_subject"] = {
         str(s): regression_metrics(prediction[subjects == s], target[subjects == s])
         for s in np.unique(subjects)}

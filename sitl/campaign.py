@@ -11,7 +11,8 @@ subject 3, flight 4 → 2003004. The model is not part of the seed, so the fligh
 pair (same scenario, subject and flight index) see the same sensor noise, link faults and
 subject, whatever the model; ``flightlog compare`` pairs them by subject and seed. The seed
 is the world's run seed (every component spawns its generator from it) and the node's
-latency-jitter seed.
+latency-jitter seed. ``--first-flight K`` numbers the flights from K, so a campaign from
+100 flies seeds that no default campaign (flights 0-4) has flown: fresh flights.
 
 Files in ``DIR``:
 
@@ -138,6 +139,9 @@ class CampaignGrid:
     flights: int = 5
     duration_s: float | None = None
     int8: bool = True
+    #: Index of the first flight (its seed's last digits): a campaign from 100 flies
+    #: seeds no default campaign uses (fresh flights for an acceptance check).
+    first_flight: int = 0
 
     def __post_init__(self) -> None:
         _check_unique("--subjects", self.scenarios)
@@ -160,6 +164,9 @@ class CampaignGrid:
             raise ConfigError(f"--models: two models share a file name ({', '.join(labels)})")
         if not 1 <= self.flights <= MAX_FLIGHTS:
             raise ConfigError(f"--flights must be in 1..{MAX_FLIGHTS}, got {self.flights}")
+        if not 0 <= self.first_flight <= MAX_FLIGHTS - self.flights:
+            raise ConfigError(f"--first-flight must be in 0..{MAX_FLIGHTS - self.flights} "
+                              f"with --flights {self.flights}, got {self.first_flight}")
         if self.duration_s is not None and not self.duration_s > 0:
             raise ConfigError(f"--duration must be positive, got {self.duration_s}")
 
@@ -170,7 +177,8 @@ class CampaignGrid:
     def specs(self) -> list[FlightSpec]:
         """Every flight, the models of a pair next to each other."""
         return [FlightSpec(s, m, i, k) for s in self.scenarios for i in self.subject_ids
-                for k in range(self.flights) for m in self.models]
+                for k in range(self.first_flight, self.first_flight + self.flights)
+                for m in self.models]
 
     def to_dict(self) -> dict:
         """The grid as JSON values (lists, not tuples)."""

@@ -179,7 +179,8 @@ def cmd_campaign(args: argparse.Namespace) -> int:
                    for m in _comma_list("--models", args.models))
     grid = CampaignGrid(scenarios=_comma_list("--subjects", args.subjects), models=models,
                         subject_ids=_comma_list("--subject-ids", args.subject_ids, int),
-                        flights=args.flights, duration_s=args.duration, int8=args.int8)
+                        flights=args.flights, duration_s=args.duration, int8=args.int8,
+                        first_flight=args.first_flight)
     options = CampaignOptions(grid, Path(args.out), executor=args.executor,
                               workers=args.workers, address=args.address,
                               command=shlex.join(["sitl", *sys.argv[1:]]))
@@ -262,6 +263,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="built-in subjects (default: 1,2,3)")
     p.add_argument("--flights", type=int, default=5,
                    help="flights per scenario, model and subject (default: 5)")
+    p.add_argument("--first-flight", type=int, default=0, metavar="K",
+                   help="index of the first flight, the last digits of its seed (default 0; "
+                        "e.g. 100 flies seeds no default campaign uses)")
     p.add_argument("--duration", type=float, metavar="SEC",
                    help="simulated seconds per flight (default: the scenario's, 20 s)")
     p.add_argument("--int8", action=argparse.BooleanOptionalAction, default=True,

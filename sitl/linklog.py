@@ -43,8 +43,11 @@ def write_raw(log: FlightLogWriter, t_ns: int, direction: str, tap: TappedEnd) -
     tap.chunks.clear()
 
 
-def write_stats(log: FlightLogWriter, t_ns: int, stm32: Endpoint, gap8: Endpoint) -> None:
-    """/link/stats: each receiver's counters and health (named by the direction it hears)."""
+def write_stats(log: FlightLogWriter, t_ns: int, stm32: Endpoint, gap8: Endpoint,
+                poses_rejected: int = 0) -> None:
+    """/link/stats: each receiver's counters and health (named by the direction it hears);
+    ``poses_rejected``: the STM32's implausible SUBJECT_POSE frames."""
     log.write("/link/stats", t_ns, {
-        "gap8_to_stm32": {**stm32.stats.as_dict(), "up": stm32.is_up()},
+        "gap8_to_stm32": {**stm32.stats.as_dict(), "up": stm32.is_up(),
+                          "poses_rejected": poses_rejected},
         "stm32_to_gap8": {**gap8.stats.as_dict(), "up": gap8.is_up()}})

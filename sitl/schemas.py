@@ -287,6 +287,9 @@ def _link_direction(description: str) -> JsonSchema:
         "signature_rejects": _integer("frames rejected by signing"),
         "unknown_ids": _integer("frames with a message id outside the dialect"),
         "up": _boolean("the receiver considers the link up"),
+        "poses_rejected": _integer("STM32 only: SUBJECT_POSE frames that passed the CRC but "
+                                   "were implausible (non-finite, behind the camera, out of "
+                                   "range, phi beyond ±π) and were treated as missing"),
     }, required=("frames_ok", "crc_errors", "resyncs", "bytes_discarded", "seq_gaps",
                  "signature_rejects", "up"))
 

@@ -369,7 +369,8 @@ class World:
     def _log_link(self, t_ns: int) -> None:
         write_raw(self.log, t_ns, "stm32_to_gap8", self.gap8_rx)
         write_raw(self.log, t_ns, "gap8_to_stm32", self.stm32.rx)
-        write_stats(self.log, t_ns, self.stm32.endpoint, self.gap8)
+        write_stats(self.log, t_ns, self.stm32.endpoint, self.gap8,
+                    self.stm32.app.poses_rejected)
 
     def _control(self, t_ns: int) -> None:
         truth = self.truth()
