@@ -140,7 +140,7 @@ def predict(model: Frontnet, dataset: Dataset, indices: np.ndarray,
     """N x 4 predictions for the samples ``indices``, central window and real state (on
     the device of the model's parameters)."""
     model.eval()
-    device = next(model.parameters()).device
+    device = model_device(model)
     out = []
     for start in range(0, len(indices), batch_size):
         idx = indices[start:start + batch_size]
@@ -183,6 +183,12 @@ def evaluate(model: Frontnet, dataset: Dataset, split: str = "test") -> dict:
         str(s): regression_metrics(prediction[subjects == s], target[subjects == s])
         for s in np.unique(subjects)}
     return result
+
+
+def model_device(model: torch.nn.Module) -> torch.device:
+    """Where the model's parameters are (the CPU for a model without any)."""
+    parameter = next(model.parameters(), None)
+    return torch.device("cpu") if parameter is None else parameter.device
 
 
 def on_device(tensor: torch.Tensor | None, device: torch.device) -> torch.Tensor | None:

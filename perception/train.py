@@ -66,7 +66,8 @@ from tqdm import tqdm
 
 from perception.augment import AugmentConfig, augment_batch, batch_generator, central_batch
 from perception.data import OUTPUTS, Dataset, open_dataset, sha256_file
-from perception.evaluate import evaluate, load_model, on_device, predict, save_model
+from perception.evaluate import (evaluate, load_model, model_device, on_device, predict,
+                                 save_model)
 from perception.models import Frontnet, build_model
 
 BATCH_SIZE = 64
@@ -160,7 +161,7 @@ def _train_epoch(model: Frontnet, optimiser: torch.optim.Optimizer, dataset: Dat
                  progress: bool) -> np.ndarray:
     """One epoch of optimisation; returns the mean training L1 per output (4,)."""
     model.train()
-    device = next(model.parameters()).device
+    device = model_device(model)
     _seed_epoch(config.seed, epoch)
     order = train_idx[epoch_order(len(train_idx), config.seed, epoch, config.epoch_samples)]
     total = np.zeros(len(OUTPUTS))
@@ -179,7 +180,8 @@ def _train_epoch(model: Frontnet, optimiser: torch.optim.Optimizer, dataset: Dat
                                   dataset.focal_px, batch_generator(config.seed, epoch, b),
                                   config.augment)
         images = batch.images.to(device).contiguous(memory_format=torch.channels_last)
-        l1 = (model(images, on_device(batch.state, device)) - batch.labels.to(device)).abs().mean(dim=0)
+        prediction = model(images, on_device(batch.state, device))
+        l1 = (prediction - batch.labels.to(device)).abs().mean(dim=0)
         optimiser.zero_grad(set_to_none=True)
         l1.mean().backward()
         optimiser.step()

@@ -381,3 +381,23 @@ def test_cli_train_then_eval(blobs, tmp_path):
     manifest = json.loads((run / "manifest.json").read_text())
     assert report["mae"] == pytest.approx(manifest["metrics"]["test"]["mae"])
     assert manifest["command"][:2] == ["perception", "train"]
+
+
+def test_device_auto_trains_where_torch_can_and_says_so(blobs, tmp_path):
+    expected = "cuda" if torch.cuda.is_available() else "cpu"
+    manifest = train(tiny(blobs, tmp_path / "run", device="auto"), progress=False)
+    assert manifest["schedule"]["device"] == expected
+    # The same run on the CPU gives the same weights (on a CPU-only machine, bit for bit).
+    if expected == "cpu":
+        again = train(tiny(blobs, tmp_path / "cpu", device="cpu"), progress=False)
+        assert again["model_sha256"] == manifest["model_sha256"]
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="this machine has a GPU")
+def test_device_cuda_without_a_gpu_is_a_one_line_error(blobs, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["train", "--model", "mlp", "--data", str(blobs), "--seed", "1",
+                  "--out", str(tmp_path / "run"), "--device", "cuda", "--quiet"])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "no CUDA device" in err and err.count("\n") == 1
+
