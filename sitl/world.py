@@ -272,17 +272,19 @@ class World:
 
     def _stm32(self, t_ns: int) -> None:
         self.wire.advance_to(t_ns)
-        if self._motors_cut:
-            self.pwm = (0, 0, 0, 0)
-            return
         bridge = self.bridge
         if bridge is not None:
+            # The node's answers are taken even after a crash: left in its pipe, they
+            # would fill it, and node and world would block on each other for good.
             for data in bridge.due_writes(t_ns):
                 self.gap8_rx.write(data)
             if bridge.failure is not None and not self._node_failure_logged:
                 self._node_failure_logged = True   # the GAP8 is silent from now on
                 self._event(t_ns, schemas.LogLevel.ERROR,
                             f"perception node stopped: {bridge.failure}")
+        if self._motors_cut:
+            self.pwm = (0, 0, 0, 0)
+            return
         self.pwm = self.stm32.tick(t_ns)
 
     def _gap8_link(self, t_ns: int) -> None:

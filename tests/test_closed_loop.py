@@ -16,7 +16,7 @@ from perception.channel import NodeConfig
 from sitl.closed_loop_bench import format_breakdown, time_breakdown
 from sitl.gap8 import NodeProcess
 from sitl.rotation import tilt
-from sitl.scenario import load_scenario
+from sitl.scenario import SubjectSetup, load_scenario
 from sitl.schemas import TOPICS
 from sitl.world import World
 from tools.logreader import open_log
@@ -127,3 +127,22 @@ def test_the_time_breakdown_accounts_for_the_flight(tmp_path, node):
     assert list(tasks) == sorted(tasks, key=tasks.get, reverse=True)
     table = format_breakdown(b)
     assert "task camera" in table and f"{b['world_budget_ms']:.0f}" in table
+
+
+def test_a_flight_that_crashes_early_still_runs_to_its_end(tmp_path, node):
+    # The subject walks into the hovering drone 1 s after the CNN is enabled: the world
+    # cuts the motors, the node keeps getting frames, and its answers must still be taken
+    # (left unread they filled the pipes ~23 s later and both processes blocked for good).
+    keyframes = ({"t": 0.0, "x": 6.0, "y": 0.0, "yaw_deg": 180.0, "posture": 0.0},
+                 {"t": 1.0, "x": 0.0, "y": 0.0, "yaw_deg": 180.0, "posture": 0.0})
+    scenario = replace(load_scenario("stand"), duration_s=60.0,
+                       subject=SubjectSetup(id=1, keyframes=keyframes))
+    out = tmp_path / "crash.mcap"
+    world = World(scenario, out, perception=NodeConfig(model="stateful", seed=1), node=node)
+    summary = world.run()
+    assert summary.crashed and summary.duration_s == pytest.approx(60.0)
+    crash = [t for t, m in ((t, m) for _, t, m in open_log(out).messages("/events"))
+             if m["message"].startswith("world: the drone hit")]
+    assert crash and crash[0] < 6.5e9
+    # The node answered to the end: frames processed well past the crash.
+    assert summary.frames > 0.9 * 56 * 47.6
