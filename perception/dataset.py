@@ -17,10 +17,13 @@ Sampling (per sample unless noted; all from numpy Generators seeded by ``seed``)
   uniform sampling it was 1.9 % of the data): what a following drone sees. Distance
   0.6-2.5 m; bearing within +-:data:`ENVELOPE_BEARING_SD` (normal) of the camera's
   heading half the time (the drone yaws towards the head), anywhere in the view otherwise;
-  drone height at the head's height +-0.35 m, or (:data:`P_FROM_ABOVE` of them) 0-0.9 m
-  above it, as a drone that has not yet come down to a kneeling head; pitch
-  N(0, :data:`ENVELOPE_PITCH_SD`) clipped to +-20 deg, the pitch of a drone in follow.
-  At 0.6-1 m the head is often near or beyond the window's edges, as in the flight.
+  pitch N(0, :data:`ENVELOPE_PITCH_SD`) clipped to +-20 deg, the pitch of a drone in
+  follow. The drone's height puts the head at an angle above the optical axis drawn from
+  N(0, :data:`ENVELOPE_ELEVATION_SD`), or (:data:`P_FROM_ABOVE` of them) 5-30 deg below
+  it, a drone above a kneeling head; both within +-:data:`ENVELOPE_ELEVATION_MAX`, a
+  little beyond the window's +-27.4 deg, so that at close range the head is near or partly
+  beyond the window's edges but in view (drawing the height instead, as data version 2 did,
+  hid the head wholly in ~40 % of the samples under 1.1 m: labels no image can explain).
 * elsewhere (the approach and everything around): distance 0.5-7 m uniform, bearing
   uniform within +-(HFOV/2 + 5 deg), drone height 0.3-2.2 m, pitch +-20 deg uniform.
 * both: roll +-10 deg, yaw uniform; the subject faces the camera within +-45 deg w.p.
@@ -55,8 +58,9 @@ from sitl.subject import SubjectPose, SubjectSpec, body, head_pose
 from sitl.truth import DroneTruth
 
 # 2: the subject's face and shirt front differ from the back, forearms forward; the
-# envelope-weighted sampling above.
-DATA_VERSION = "statefly-render-2"
+# envelope-weighted sampling above. 3: the envelope's drone height from the head's angle
+# in the view.
+DATA_VERSION = "statefly-render-3"
 N_SUBJECTS = 17
 TEST_SUBJECTS = (14, 15, 16)
 SUBJECTS_SEED = 20240517
@@ -67,9 +71,10 @@ DRONE_HEIGHT_M = (0.3, 2.2)
 P_ENVELOPE = 0.6
 ENVELOPE_DISTANCE_M = (0.6, 2.5)
 ENVELOPE_BEARING_SD = math.radians(8.0)
-ENVELOPE_HEIGHT_M = 0.35          # drone height within this of the head's (m)
+ENVELOPE_ELEVATION_SD = math.radians(10.0)
+ENVELOPE_ELEVATION_MAX = math.radians(30.0)
 P_FROM_ABOVE = 0.3
-FROM_ABOVE_M = (0.0, 0.9)
+FROM_ABOVE_RAD = (math.radians(5.0), math.radians(30.0))
 ENVELOPE_PITCH_SD = math.radians(6.0)
 P_FACING_CAMERA = 0.7
 FACING_CAMERA_RAD = math.radians(45.0)
@@ -149,13 +154,16 @@ def generate_chunk(seed: int, index: int, n: int, config: CameraConfig = DEFAULT
     bearing = yaw + np.where(centred, np.clip(rng.normal(0.0, ENVELOPE_BEARING_SD, n),
                                               -half, half),
                              rng.uniform(-half, half, n))
-    above = np.where(rng.random(n) < P_FROM_ABOVE, rng.uniform(*FROM_ABOVE_M, n),
-                     rng.uniform(-ENVELOPE_HEIGHT_M, ENVELOPE_HEIGHT_M, n))
-    height = np.clip(np.where(envelope, head_z + above, rng.uniform(*DRONE_HEIGHT_M, n)),
-                     *DRONE_HEIGHT_M)
     pitch = np.where(envelope, np.clip(rng.normal(0.0, ENVELOPE_PITCH_SD, n), -PITCH_RAD,
                                        PITCH_RAD),
                      rng.uniform(-PITCH_RAD, PITCH_RAD, n))
+    # The head's angle above the optical axis; nose-down pitch (positive) turns the axis
+    # down, so the angle above the horizontal is that less the pitch.
+    in_view = np.where(rng.random(n) < P_FROM_ABOVE, -rng.uniform(*FROM_ABOVE_RAD, n),
+                       np.clip(rng.normal(0.0, ENVELOPE_ELEVATION_SD, n),
+                               -ENVELOPE_ELEVATION_MAX, ENVELOPE_ELEVATION_MAX))
+    height = np.clip(np.where(envelope, head_z - dist * np.tan(in_view - pitch),
+                              rng.uniform(*DRONE_HEIGHT_M, n)), *DRONE_HEIGHT_M)
     # Facing yaw in world; bearing + pi faces the camera.
     facing = np.where(rng.random(n) < P_FACING_CAMERA,
                       bearing + math.pi + rng.uniform(-FACING_CAMERA_RAD, FACING_CAMERA_RAD, n),
@@ -227,8 +235,10 @@ def meta() -> dict:
         "distance_m": DISTANCE_M, "drone_height_m": DRONE_HEIGHT_M,
         "envelope": {"p": P_ENVELOPE, "distance_m": ENVELOPE_DISTANCE_M,
                      "bearing_sd_deg": math.degrees(ENVELOPE_BEARING_SD),
-                     "height_m": ENVELOPE_HEIGHT_M, "p_from_above": P_FROM_ABOVE,
-                     "from_above_m": FROM_ABOVE_M,
+                     "elevation_sd_deg": math.degrees(ENVELOPE_ELEVATION_SD),
+                     "elevation_max_deg": math.degrees(ENVELOPE_ELEVATION_MAX),
+                     "p_from_above": P_FROM_ABOVE,
+                     "from_above_deg": [math.degrees(a) for a in FROM_ABOVE_RAD],
                      "pitch_sd_deg": math.degrees(ENVELOPE_PITCH_SD)},
         "facing": {"p_facing_camera": P_FACING_CAMERA,
                    "within_deg": math.degrees(FACING_CAMERA_RAD)},

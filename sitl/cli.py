@@ -3,7 +3,7 @@
     sitl run [--scenario NAME|FILE] [--subject stand|kneel] [--subject-id 1..3] [--seed S]
              [--model stateful|stateless|oracle|PATH] [--[no-]int8] [--duration SEC]
              [--link-ber P] [--link-drop P] [--link-cut START,END] [--kill-node-at SEC]
-             [--out FILE.mcap] [--realtime] [--json]
+             [--out FILE.mcap [--force]] [--realtime] [--json]
     sitl campaign [--subjects stand,kneel] [--models stateful,stateless] [--subject-ids 1,2,3]
                   [--flights 5] [--duration SEC] [--int8] [--workers N]
                   [--executor local|ray] [--address RAY_ADDRESS] [--json] --out DIR
@@ -138,24 +138,39 @@ def _run_flight(args: argparse.Namespace, scenario, perception, node) -> int:
 
     model = perception.model if perception is not None else args.model
     out = Path(args.out) if args.out else _default_log_path(scenario, model)
+    if out.exists() and not args.force:
+        raise ConfigError(f"--out: {out} exists; use --force to overwrite it")
+    # The flight is written beside the target and renamed over it when it ends (or is
+    # interrupted): an existing file is replaced only by a whole new log, and a run
+    # rejected before it flies leaves nothing behind.
+    partial = out.with_name(out.name + ".partial")
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        world = World(scenario, out, perception=perception, node=node)
+        world = World(scenario, partial, perception=perception, node=node)
     except OSError as exc:
         raise ConfigError(f"cannot write the log {out}: {exc.strerror}") from None
-    if args.kill_node_at is not None:
-        try:
-            world.kill_node_at(args.kill_node_at)
-        except ValueError as exc:
-            raise ConfigError(f"--kill-node-at: {exc}") from None
     try:
-        summary = world.run(realtime=args.realtime, progress=not args.json)
-    except NodeFailed as exc:
-        raise ConfigError(f"perception node: {exc}") from None
+        if args.kill_node_at is not None:
+            try:
+                world.kill_node_at(args.kill_node_at)
+            except ValueError as exc:
+                raise ConfigError(f"--kill-node-at: {exc}") from None
+        try:
+            summary = world.run(realtime=args.realtime, progress=not args.json)
+        except NodeFailed as exc:
+            raise ConfigError(f"perception node: {exc}") from None
     except KeyboardInterrupt:
+        world.close_log()
+        partial.replace(out)
         print(f"sitl: interrupted at t = {world.clock.now_ns / 1e9:.2f} s; log kept: {out}",
               file=sys.stderr)
         return 130
+    except ConfigError:
+        world.close_log()
+        partial.unlink(missing_ok=True)
+        raise
+    partial.replace(out)
+    summary = replace(summary, log=str(out))
     if args.json:
         print(json.dumps(asdict(summary)))
     else:
@@ -246,6 +261,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="kill the perception node process at this simulated time")
     p.add_argument("--out", metavar="FILE.mcap",
                    help=f"log file (default: {FLIGHTS_DIR}/TIME_SCENARIO_MODEL_sSEED.mcap)")
+    p.add_argument("--force", action="store_true",
+                   help="overwrite an existing --out file (only once the new log is whole)")
     p.add_argument("--realtime", action="store_true", help="pace to the wall clock")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=cmd_run)

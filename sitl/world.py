@@ -483,6 +483,12 @@ class World:
         self.log.write("/tf", t_ns, schemas.frame_transform(t_ns, "world", "subject",
                                                             (x, y, 0.0), yaw_quat(scene.head_yaw)))
 
+    def close_log(self) -> None:
+        """Close the flight log of a world that will not fly (again): ``run`` closes it
+        itself; closing twice is harmless."""
+        if self.log is not None:
+            self.log.close()
+
     def kill_node_at(self, t_s: float) -> None:
         """Fault injection: SIGKILL the perception node at simulated ``t_s`` (the flight
         side must see a link loss and its failsafe act)."""

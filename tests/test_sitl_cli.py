@@ -72,8 +72,10 @@ def test_ctrl_c_finishes_the_log_cleanly(tmp_path):
                              "--duration", "600", "--realtime", "--out", str(out)], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             preexec_fn=_default_sigint)
+    partial = out.with_name(out.name + ".partial")   # the flight's file until it ends
     deadline = time.monotonic() + 30
-    while (not out.exists() or out.stat().st_size < 2000) and time.monotonic() < deadline:
+    while (not partial.exists() or partial.stat().st_size < 2000) and (
+            time.monotonic() < deadline):
         time.sleep(0.1)
     time.sleep(1.0)
     proc.send_signal(signal.SIGINT)
@@ -82,6 +84,28 @@ def test_ctrl_c_finishes_the_log_cleanly(tmp_path):
     assert "log kept" in err and "Traceback" not in err
     log = open_log(out)
     assert not log.summary().recovered and log.summary().message_count > 0
+    assert not partial.exists()
+
+
+def test_an_existing_log_is_kept_unless_forced_and_replaced_only_by_a_whole_one(tmp_path):
+    out = tmp_path / "flight.mcap"
+    old = b"an earlier flight's log" * 1000
+    out.write_bytes(old)
+    _clean_error(sitl("run", "--scenario", "hover", "--duration", "1", "--out", str(out)),
+                 "exists; use --force")
+    assert out.read_bytes() == old
+    # A run the node rejects (a damaged model file) leaves the old file as it was.
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a model")
+    _clean_error(sitl("run", "--subject", "kneel", "--duration", "1", "--model", str(junk),
+                      "--out", str(out), "--force"), "perception node")
+    assert out.read_bytes() == old
+    result = sitl("run", "--scenario", "hover", "--duration", "1", "--out", str(out),
+                  "--force", "--json")
+    assert result.returncode == 0, result.stderr
+    assert json.loads(result.stdout)["log"] == str(out)
+    assert open_log(out).summary().message_count > 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["flight.mcap", "junk.pt"]
 
 
 def _clean_error(result, fragment):
