@@ -17,7 +17,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from link.argtypes import seed
+from link.argtypes import OneLineParser, duration, moment, number, probability, seed
 from link.errors import LinkError
 from link.parser import Frame, FrameParser
 from link.signing import KEY_LEN, SignatureVerifier, SigningKey, load_key
@@ -28,26 +28,16 @@ SIDECAR_FORMAT = "statefly-linktest-vectors/1"
 READ_CHUNK = 1 << 20
 
 
-def _probability(text: str) -> float:
-    value = float(text)
-    if not 0.0 <= value <= 1.0 or math.isnan(value):
-        raise argparse.ArgumentTypeError(f"must be a probability in [0, 1], got {text}")
-    return value
-
-
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text}")
-    return value
+_positive_int = number(int, low=1)
 
 
 def _cut_window(text: str) -> tuple[int, int]:
     try:
-        start, end = (float(part) for part in text.split(":"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"a cut is START:END in seconds, got {text!r}") from None
-    if end < start or start < 0:
+        start, end = (moment(part) for part in text.split(":"))
+    except (ValueError, argparse.ArgumentTypeError):
+        raise argparse.ArgumentTypeError(
+            f"a cut is START:END in seconds (finite, 0 <= START <= END), got {text!r}") from None
+    if end < start:
         raise argparse.ArgumentTypeError(f"a cut must have 0 <= START <= END, got {text!r}")
     return int(start * 1e9), int(end * 1e9)
 
@@ -141,11 +131,17 @@ def _decode_file(path: Path, key: SigningKey | None) -> tuple[list[Frame], Frame
 
 def _compare_with_sidecar(frames: list[Frame], sidecar: Path) -> dict:
     try:
-        expected = json.loads(sidecar.read_text())["frames"]
+        expected = json.loads(sidecar.read_text(encoding="utf-8"))["frames"]
     except OSError as exc:
         raise LinkError(f"cannot read {sidecar}: {exc.strerror}") from None
-    except (ValueError, KeyError, TypeError):
+    except (ValueError, KeyError, TypeError):   # UnicodeDecodeError is a ValueError
         raise LinkError(f"{sidecar} is not a linktest sidecar (JSON with a 'frames' list)") from None
+    if not isinstance(expected, list) or not all(
+            isinstance(r, dict) and isinstance(r.get("offset"), int)
+            and isinstance(r.get("name"), str) and isinstance(r.get("seq"), int)
+            and isinstance(r.get("fields"), dict) for r in expected):
+        raise LinkError(f"{sidecar}: every entry of 'frames' must have an integer offset and "
+                        f"seq, a name and fields")
     by_offset = {f.offset: f for f in frames}
     matched = mismatched = 0
     for record in expected:
@@ -241,7 +237,7 @@ def cmd_keygen(args: argparse.Namespace) -> int:
 # -- parser -------------------------------------------------------------------------------
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="linktest", description="StateFly STM32<->GAP8 link protocol tests (MAVLink v2).")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -259,13 +255,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("url")
     p.add_argument("--baud", type=_positive_int, default=DEFAULT_BAUD)
     p.add_argument("--frames", type=_positive_int, default=1000)
-    p.add_argument("--ber", type=_probability, default=0.0, help="bit-error rate")
-    p.add_argument("--drop", type=_probability, default=0.0, help="byte-drop probability")
-    p.add_argument("--burst", type=_probability, default=0.0,
+    p.add_argument("--ber", type=probability, default=0.0, help="bit-error rate")
+    p.add_argument("--drop", type=probability, default=0.0, help="byte-drop probability")
+    p.add_argument("--burst", type=probability, default=0.0,
                    help="per-byte probability that an 8-byte noise burst starts")
     p.add_argument("--cut", type=_cut_window, action="append", default=[], metavar="START:END",
                    help="link cut window in simulated seconds (sim:// only; repeatable)")
-    p.add_argument("--latency-ms", type=float, default=0.0, help="extra latency (sim:// only)")
+    p.add_argument("--latency-ms", type=number(float, low=0.0, high=60_000.0), default=0.0,
+                   help="extra latency (sim:// only; 0 to 60000 ms)")
     p.add_argument("--seed", type=seed, default=0)
     p.add_argument("--json", action="store_true", help="machine-readable report")
     signing_options(p)
@@ -296,7 +293,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("url")
     p.add_argument("--baud", type=_positive_int, default=DEFAULT_BAUD)
     p.add_argument("--count", type=_positive_int, help="stop after this many frames")
-    p.add_argument("--duration", type=float, help="stop after this many seconds")
+    p.add_argument("--duration", type=duration, help="stop after this many seconds")
     signing_options(p)
     p.set_defaults(func=cmd_sniff)
 

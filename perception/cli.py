@@ -25,10 +25,7 @@ import math
 import os
 import sys
 
-from link.argtypes import seed
-
-MAX_STATE_SIZE = 16
-"""Upper bound of ``--state-size``: the paper uses 1 (pitch) and 2 (pitch, roll)."""
+from link.argtypes import OneLineParser, number, seed
 
 TRAIN_STATE_SIZES = (1, 2)
 """State sizes a dataset can feed: pitch, or pitch and roll (its ``state`` columns)."""
@@ -41,23 +38,6 @@ TRAIN_EPOCHS, TRAIN_EPOCH_SAMPLES, TRAIN_MAX_MINUTES = 100, 8192, 30.0
 QUANTIZE_CALIBRATION, BENCH_REPEATS = 1024, 20
 """``perception.quantize.CALIBRATION_SAMPLES`` and ``perception.bench.REPEATS``, written out
 for the same reason (tests/test_quantize.py and tests/test_perception_bench.py check them)."""
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse that reports bad input in one line (no usage dump), exit status 2."""
-
-    def error(self, message: str) -> None:
-        self.exit(2, f"{self.prog}: error: {message}\n")
-
-
-def _state_size(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
-    if not 1 <= value <= MAX_STATE_SIZE:
-        raise argparse.ArgumentTypeError(f"must be in 1..{MAX_STATE_SIZE}, got {value}")
-    return value
 
 
 def _si(value: float, resolution: int) -> str:
@@ -147,15 +127,8 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 
 def _positive(kind: type):
-    def parse(text: str):
-        try:
-            value = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
-        if not value > 0:
-            raise argparse.ArgumentTypeError(f"must be positive, got {text}")
-        return value
-    return parse
+    """Finite and above 0 (shared validation: ``link.argtypes``)."""
+    return number(kind, low=0, low_open=True)
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -267,9 +240,6 @@ def cmd_node(args: argparse.Namespace) -> int:
     if not args.lockstep and not (args.port and args.frames):
         sys.stderr.write("perception node: error: give --lockstep, or --port and --frames\n")
         return 2
-    if args.jitter_ms < 0:
-        sys.stderr.write("perception node: error: --jitter-ms must be >= 0\n")
-        return 2
     from perception.node import main as node_main
 
     return node_main(args)
@@ -325,7 +295,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="perception",
+    parser = OneLineParser(prog="perception",
                      description="StateFly perception: PULP-Frontnet and its vision-state "
                                  "fusion variants (the GAP8 side).")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -338,7 +308,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true",
                    help="print a list of objects (architecture, params, macs, delta_params, "
                         "delta_macs, paper_delta_params, paper_delta_macs)")
-    p.add_argument("--state-size", type=_state_size, default=1, metavar="N",
+    p.add_argument("--state-size", type=int, choices=TRAIN_STATE_SIZES, default=1, metavar="N",
                    help="length of the state input: 1 = pitch (the paper's table, default), "
                         "2 = pitch and roll")
     p.add_argument("--runs", nargs="+", metavar="RUN",
@@ -448,7 +418,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run the 8-bit quantised model, as the GAP8 (default; --no-int8: float)")
     p.add_argument("--latency-ms", type=_positive(float), default=20.8, metavar="MS",
                    help="modelled inference time per frame (default 20.8, the GAP8's)")
-    p.add_argument("--jitter-ms", type=float, default=0.0, metavar="MS",
+    p.add_argument("--jitter-ms", type=number(float, low=0.0, high=60_000.0), default=0.0,
+                   metavar="MS",
                    help="standard deviation of the extra latency (default 0)")
     p.add_argument("--seed", type=seed, default=0, help="seed of the jitter")
     p.set_defaults(func=cmd_node)

@@ -53,6 +53,21 @@ def save_model(model: Frontnet, path: Path, **extra: object) -> None:
     os.replace(tmp, path)
 
 
+def model_identity(path: Path, blob: dict) -> tuple[str, int]:
+    """(model name, state size) of a loaded model file's dict; ModelFileError naming the
+    file if either is missing or malformed, or the weights are absent."""
+    name, state_size = blob.get("model"), blob.get("state_size")
+    if name not in MODEL_NAMES:
+        raise ModelFileError(f"{path}: unknown model {name!r}" if name is not None
+                             else f"{path}: no model name in the file")
+    if isinstance(state_size, bool) or not isinstance(state_size, int) or state_size < 0:
+        raise ModelFileError(f"{path}: state_size must be a non-negative integer, "
+                             f"got {state_size!r}")
+    if not isinstance(blob.get("state_dict"), dict):
+        raise ModelFileError(f"{path}: no weights (state_dict) in the file")
+    return name, state_size
+
+
 def read_model_file(path: Path, file_format: str, kind: str = "model") -> dict:
     """The saved dict of a model file of ``file_format`` (``kind`` names it in errors:
     "model", "int8 model"); ModelFileError if it is missing, damaged or another format."""
@@ -74,9 +89,7 @@ def load_model(path: str | os.PathLike) -> Frontnet:
     if path.is_dir():
         path = path / "model.pt"
     blob = read_model_file(path, MODEL_FORMAT)
-    name, state_size = blob["model"], int(blob["state_size"])
-    if name not in MODEL_NAMES:
-        raise ModelFileError(f"{path}: unknown model {name!r}")
+    name, state_size = model_identity(path, blob)
     model = build_model(name, state_size or 1)
     try:
         model.load_state_dict(blob["state_dict"])

@@ -227,10 +227,15 @@ def serve_realtime(app: Gap8App, transport, frames_path: str, *,
     """Serve one frame source on the Unix socket ``frames_path`` (created here) and the
     link on ``transport``, in real time, until the source disconnects (or ``max_frames``).
     The FRAME header's t_ns is the capture time as the STM32 knows it."""
-    if os.path.exists(frames_path):
-        os.unlink(frames_path)
     server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    server.bind(frames_path)
+    try:
+        if os.path.exists(frames_path):
+            os.unlink(frames_path)
+        server.bind(frames_path)
+    except OSError as exc:
+        server.close()
+        raise NodeError(f"--frames {frames_path}: cannot make the socket there "
+                        f"({exc.strerror or exc})") from None
     server.listen(1)
     conn, _ = server.accept()
     source = conn.makefile("rb")

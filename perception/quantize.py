@@ -72,8 +72,9 @@ from tqdm import tqdm
 
 from perception.augment import central_batch
 from perception.data import OUTPUTS, Dataset, sha256_file
-from perception.evaluate import ModelFileError, evaluate, load_model, read_model_file
-from perception.models import MODEL_NAMES, Frontnet, build_model
+from perception.evaluate import (ModelFileError, evaluate, load_model, model_identity,
+                                 read_model_file)
+from perception.models import Frontnet, build_model
 
 INT8_FORMAT = "statefly-frontnet-int8/1"
 INT8_FILE = "model_int8.pt"
@@ -90,11 +91,6 @@ _PIXELS = FixedQParamsObserver.with_args(scale=1.0, zero_point=0, dtype=torch.qu
                                          quant_min=0, quant_max=255)
 
 
-# The structure that a saved state dict is loaded into: its observers never see data, so
-# fixed placeholder activation scales (replaced by the loaded ones) instead of warnings.
-_SKELETON = QConfig(activation=_PIXELS, weight=get_default_qconfig(QUANT_ENGINE).weight)
-
-
 class Int8Backbone(nn.Sequential):
     """The int8 visual branch: quantise the [0, 255] image (exact), the fused backbone,
     dequantise the N x 1920 features to float."""
@@ -105,9 +101,13 @@ class Int8Backbone(nn.Sequential):
 
 _DEPRECATIONS = ("torch.ao.quantization is deprecated",
                  "torch.quantize_per_tensor, torch.quantize_per_channel and other quantized",
-                 "TypedStorage is deprecated")
+                 "TypedStorage is deprecated",
+                 "Default qconfig of oneDNN backend with reduce_range of false")
 """Starts of the warnings torch 2.13 gives for eager-mode quantisation, quantised tensors,
-and loading them (module docstring)."""
+and loading them (module docstring). The last one, at every import on a CPU without VNNI,
+warns that 8-bit activations without reduce_range may saturate; the int8 models' R² is
+measured within 0.001 of float (README), so it says nothing here, and it used to stand in
+the place of the real reason when a node failed."""
 
 
 @contextlib.contextmanager
@@ -118,6 +118,16 @@ def quiet_deprecation():
         for message in _DEPRECATIONS:
             warnings.filterwarnings("ignore", message=message)
         yield
+
+
+def _default_qconfig() -> QConfig:
+    with quiet_deprecation():
+        return get_default_qconfig(QUANT_ENGINE)
+
+
+# The structure that a saved state dict is loaded into: its observers never see data, so
+# fixed placeholder activation scales (replaced by the loaded ones) instead of warnings.
+_SKELETON = QConfig(activation=_PIXELS, weight=_default_qconfig().weight)
 
 
 def use_engine() -> None:
@@ -151,7 +161,7 @@ def prepare_int8(model: Frontnet, qconfig: QConfig | None = None) -> Frontnet:
     fuse_modules(backbone, _conv_bn_relu_groups(backbone), inplace=True)
     model.backbone = Int8Backbone(backbone)
     # qconfig on the backbone only: prepare() leaves modules without one in float.
-    model.backbone.qconfig = qconfig or get_default_qconfig(QUANT_ENGINE)
+    model.backbone.qconfig = qconfig or _default_qconfig()
     model.backbone[0].qconfig = QConfig(activation=_PIXELS, weight=None)
     with quiet_deprecation():
         prepare(model, inplace=True)
@@ -200,8 +210,8 @@ def load_int8(path: str | os.PathLike) -> Frontnet:
     path = Path(path)
     with quiet_deprecation():
         blob = read_model_file(path, INT8_FORMAT, "int8 model")
-    name, state_size = blob["model"], int(blob["state_size"])
-    if name not in MODEL_NAMES or name == "double":
+    name, state_size = model_identity(path, blob)
+    if name == "double":
         raise ModelFileError(f"{path}: no int8 form of model {name!r}")
     skeleton = convert_int8(prepare_int8(build_model(name, state_size or 1), _SKELETON))
     try:

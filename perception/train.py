@@ -239,7 +239,13 @@ def train(config: TrainConfig, *, command: list[str] | None = None,
     if not len(train_idx) or not len(val_idx):
         raise RunError(f"{config.data}: the train and val splits must both be non-empty")
     out = Path(config.out)
-    out.mkdir(parents=True, exist_ok=True)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / ".writable").touch()
+        (out / ".writable").unlink()
+    except OSError as exc:
+        raise RunError(f"--out {out}: cannot write a run there "
+                       f"({exc.strerror or type(exc).__name__})") from None
     checkpoint_path, model_path = out / "checkpoint.pt", out / "model.pt"
 
     torch.manual_seed(config.seed)

@@ -38,6 +38,7 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib  # type: ignore[no-redef]
 
+from link.argtypes import read_text
 from sitl.subject import SubjectPose
 
 BUILTIN_BEHAVIOURS: tuple[str, ...] = ("stand", "kneel")
@@ -149,7 +150,11 @@ class Behaviour:
     def from_file(cls, path: str | os.PathLike[str]) -> Behaviour:
         """Load a TOML file; its stem is the name unless the file sets ``name``."""
         p = Path(path)
-        return cls.from_toml(p.read_text(encoding="utf-8"), default_name=p.stem)
+        try:
+            text = read_text(p, "behaviour")
+        except ValueError as exc:
+            raise BehaviourError(str(exc)) from None
+        return cls.from_toml(text, default_name=p.stem)
 
 
 def _wrap(angle: float) -> float:

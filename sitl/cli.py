@@ -25,6 +25,7 @@ import time
 from dataclasses import asdict, replace
 from pathlib import Path
 
+from link import argtypes
 from sitl.config import ConfigError
 from sitl.scenario import builtin_scenarios, load_scenario
 
@@ -48,8 +49,6 @@ def _scenario(args: argparse.Namespace):
         except ValueError as exc:
             raise ConfigError(f"--seed: {exc}") from None
     if args.duration is not None:
-        if args.duration <= 0:
-            raise ConfigError(f"--duration must be positive, got {args.duration}")
         scenario = replace(scenario, duration_s=args.duration)
     return scenario
 
@@ -71,9 +70,12 @@ def _link_faults(args: argparse.Namespace, scenario):
 
 def _cut_window(text: str) -> tuple[float, float]:
     try:
-        start, end = (float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected START,END in seconds, got {text!r}") from None
+        start, end = (argtypes.moment(v) for v in text.split(","))
+    except (ValueError, argparse.ArgumentTypeError):
+        raise argparse.ArgumentTypeError(
+            f"expected START,END in seconds (0 <= START < END, finite), got {text!r}") from None
+    if not start < end:
+        raise argparse.ArgumentTypeError(f"START must be before END, got {text!r}")
     return start, end
 
 
@@ -233,7 +235,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="sitl", description="StateFly software-in-the-loop.")
+    parser = argtypes.OneLineParser(prog="sitl", description="StateFly software-in-the-loop.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     p = sub.add_parser("run", help="fly one scenario and write its MCAP log",
@@ -245,19 +247,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--subject", choices=("stand", "kneel"),
                    help="the subject's behaviour (alone: the scenario of that name)")
     p.add_argument("--subject-id", type=int, help="built-in subject 1, 2 or 3")
-    p.add_argument("--seed", type=int)
+    p.add_argument("--seed", type=argtypes.seed)
     p.add_argument("--model", default="stateful", metavar="NAME|PATH",
                    help="the CNN on the GAP8 side: stateful (the shipped MLP fusion, default), "
                         "stateless, a run directory or model.pt, or oracle (true poses)")
     p.add_argument("--int8", action=argparse.BooleanOptionalAction, default=True,
                    help="run the model quantised to 8 bits, as the GAP8 does (default; "
                         "--no-int8: float)")
-    p.add_argument("--duration", type=float, metavar="SEC", help="simulated seconds")
-    p.add_argument("--link-ber", type=float, metavar="P", help="bit error rate of the link")
-    p.add_argument("--link-drop", type=float, metavar="P", help="byte drop probability")
+    p.add_argument("--duration", type=argtypes.duration, metavar="SEC",
+                   help="simulated seconds")
+    p.add_argument("--link-ber", type=argtypes.probability, metavar="P", help="bit error rate of the link")
+    p.add_argument("--link-drop", type=argtypes.probability, metavar="P", help="byte drop probability")
     p.add_argument("--link-cut", type=_cut_window, metavar="START,END",
                    help="cut the link from START to END (simulated s)")
-    p.add_argument("--kill-node-at", type=float, metavar="SEC",
+    p.add_argument("--kill-node-at", type=argtypes.moment, metavar="SEC",
                    help="kill the perception node process at this simulated time")
     p.add_argument("--out", metavar="FILE.mcap",
                    help=f"log file (default: {FLIGHTS_DIR}/TIME_SCENARIO_MODEL_sSEED.mcap)")
@@ -278,17 +281,17 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default: stateful,stateless)")
     p.add_argument("--subject-ids", default="1,2,3", metavar="LIST",
                    help="built-in subjects (default: 1,2,3)")
-    p.add_argument("--flights", type=int, default=5,
+    p.add_argument("--flights", type=argtypes.number(int, low=1), default=5,
                    help="flights per scenario, model and subject (default: 5)")
-    p.add_argument("--first-flight", type=int, default=0, metavar="K",
+    p.add_argument("--first-flight", type=argtypes.number(int, low=0), default=0, metavar="K",
                    help="index of the first flight, the last digits of its seed (default 0; "
                         "e.g. 100 flies seeds no default campaign uses)")
-    p.add_argument("--duration", type=float, metavar="SEC",
+    p.add_argument("--duration", type=argtypes.duration, metavar="SEC",
                    help="simulated seconds per flight (default: the scenario's, 20 s)")
     p.add_argument("--int8", action=argparse.BooleanOptionalAction, default=True,
                    help="run the CNNs quantised to 8 bits, as the GAP8 does (default; "
                         "--no-int8: float)")
-    p.add_argument("--workers", type=int, metavar="N",
+    p.add_argument("--workers", type=argtypes.number(int, low=1), metavar="N",
                    help="worker processes (default: one per CPU; ray: per cluster CPU)")
     p.add_argument("--executor", choices=("local", "ray"), default="local",
                    help="a process pool on this machine (default) or Ray actors")
@@ -305,8 +308,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="real-time factor of the world against a bare JSBSim loop",
                        description="Real-time factor of the world (physics + sensors + logging, "
                                    "no perception) beside a bare JSBSim loop, in one run.")
-    p.add_argument("--duration", type=float, default=10.0, metavar="SEC")
-    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--duration", type=argtypes.duration, default=10.0, metavar="SEC")
+    p.add_argument("--repeats", type=argtypes.number(int, low=1), default=3)
     p.add_argument("--closed-loop", action="store_true",
                    help="instead: the kneel flight with the CNN node in the loop (loop "
                         "real-time factor, the whole `sitl run` command's wall time, and "

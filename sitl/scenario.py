@@ -71,6 +71,7 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib  # type: ignore[no-redef]
 
+from link.argtypes import MAX_DURATION_S, MAX_SEED, check_number, read_text
 from link.wire import DEFAULT_BAUD, WireFaults
 from sitl.behaviour import (
     BUILTIN_BEHAVIOURS,
@@ -194,13 +195,19 @@ class Scenario:
     source: str = field(default="", compare=False)
 
     def __post_init__(self) -> None:
-        # numpy seeds a generator only from a non-negative integer.
-        if type(self.seed) is not int or self.seed < 0:
-            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
-        if self.duration_s <= 0:
-            raise ValueError(f"duration_s must be positive, got {self.duration_s}")
+        # numpy seeds a generator only from a non-negative integer, and the wire takes it
+        # as a 64-bit one.
+        if type(self.seed) is not int or not 0 <= self.seed <= MAX_SEED:
+            raise ValueError(f"seed must be a non-negative integer below 2**63, "
+                             f"got {self.seed!r}")
+        check_number("duration_s", self.duration_s, low=0.0, low_open=True,
+                     high=MAX_DURATION_S)
         if not 100.0 <= self.physics_rate_hz <= 10_000.0:
             raise ValueError(f"physics_rate_hz must be in [100, 10000], got {self.physics_rate_hz}")
+        x, y, z = self.drone.position_m
+        if not (self.room.contains(x, y) and 0.0 <= z < self.room.height_m):
+            raise ValueError(f"[drone] position_m {list(self.drone.position_m)} is outside the "
+                             f"room")
 
     def behaviour(self) -> Behaviour:
         """The subject's behaviour: inline keyframes, a built-in, or a file."""
@@ -259,7 +266,7 @@ def load_scenario(name_or_path: str) -> Scenario:
         raise ConfigError(f"unknown scenario {name_or_path!r}: not a built-in "
                           f"({', '.join(builtin_scenarios())}) and no such file")
     try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ConfigError(f"cannot read {path}: {exc.strerror}") from None
+        text = read_text(path, "scenario")
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
     return parse_scenario(text, str(path))

@@ -25,6 +25,7 @@ from typing import Any, TypeVar
 import numpy as np
 from tqdm import tqdm
 
+from link import argtypes
 from perception.data import OUTPUTS
 from tools import flightlog as fl
 from tools import hold
@@ -56,6 +57,22 @@ def _each_log(paths: Sequence[str], read: Callable[[FlightLog], T]) -> list[T]:
             _warn(fl.recovery_note(log))
         results.append(read(log))
     return results
+
+
+#: Resampling rates: above 0, at most the physics rate (a finer grid only repeats samples,
+#: and an hour of log on a 1 GHz grid would need more memory than any machine has).
+RATE_HZ = argtypes.number(float, low=0.0, low_open=True, high=1000.0)
+FIGURE_SUFFIXES = (".png", ".pdf", ".svg")
+
+
+def _figure_path(text: str) -> Path:
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is a folder; name the figure file")
+    if path.suffix.lower() not in FIGURE_SUFFIXES:
+        raise argparse.ArgumentTypeError(
+            f"the figure must end in {', '.join(FIGURE_SUFFIXES)}, got {text!r}")
+    return path
 
 
 def _models(text: str) -> tuple[str, str]:
@@ -375,7 +392,7 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = argtypes.OneLineParser(
         prog=PROG, description="StateFly flight-log tools: info, prediction MAE, the "
                                "in-field figure, the paired model comparison, exports.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
@@ -421,11 +438,12 @@ def build_parser() -> argparse.ArgumentParser:
                                    "the drone from the target vs time since the CNN output was "
                                    "enabled: mean and 90 % confidence band per model.")
     p.add_argument("paths", **paths)
-    p.add_argument("--out", type=Path, required=True, metavar="FIG.png")
+    p.add_argument("--out", type=_figure_path, required=True, metavar="FIG.png",
+                   help="the figure: .png, .pdf or .svg")
     p.add_argument("--target", choices=("truth", "follow"), default="truth",
                    help="truth: 1.3 m in front of the true head, at eye level (the paper's); "
                         "follow: the flight stack's /follow/target (default: truth)")
-    p.add_argument("--rate", type=float, default=fl.PLOT_RATE_HZ, metavar="HZ",
+    p.add_argument("--rate", type=RATE_HZ, default=fl.PLOT_RATE_HZ, metavar="HZ",
                    help=f"resampling grid (default: {fl.PLOT_RATE_HZ:g} Hz)")
     p.add_argument("--json", action="store_true", help="print the curves as JSON")
     p.set_defaults(func=cmd_plot)
@@ -447,7 +465,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("file", metavar="FILE")
     p.add_argument("--csv", type=Path, metavar="DIR", help="write the CSV files here")
     p.add_argument("--tlog", type=Path, metavar="OUT.tlog", help="write the link traffic here")
-    p.add_argument("--rate", type=float, default=fl.CSV_RATE_HZ, metavar="HZ",
+    p.add_argument("--rate", type=RATE_HZ, default=fl.CSV_RATE_HZ, metavar="HZ",
                    help=f"CSV grid rate (default: {fl.CSV_RATE_HZ:g} Hz)")
     p.add_argument("--json", action="store_true", help="print what was written as JSON")
     p.set_defaults(func=cmd_export)

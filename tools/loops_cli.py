@@ -20,7 +20,6 @@ gain and phase margins at the loop's actuator input and the closed-loop step ris
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import sys
@@ -33,6 +32,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from flight.controller.gains import ControllerGains, PidGains
+from link.argtypes import OneLineParser, check_number
 from sitl.airframe import AirframeParams
 from tools.loops import (
     AXES,
@@ -65,7 +65,15 @@ def apply_gain(gains: ControllerGains, spec: str) -> ControllerGains:
     else:
         old = current
     value = value.strip()
-    new = old * float(value[1:]) if value.startswith("x") else float(value)
+    try:
+        number = float(value[1:] if value.startswith("x") else value)
+    except ValueError:
+        raise ValueError(f"{spec!r}: {value!r} is not a number") from None
+    new = old * number if value.startswith("x") else number
+    # A loop rate must be a positive frequency; every gain a finite number (NaN or
+    # infinity leaves the loop analysis nothing to compute).
+    check_number(spec, new, low=0.0 if field_name.endswith("_hz") else None,
+                 low_open=field_name.endswith("_hz"))
     if param:
         return replace(gains, **{field_name: replace(current, **{param: new})})
     return replace(gains, **{field_name: new})
@@ -157,7 +165,7 @@ def _save(fig: Figure, path: Path) -> Path:
 
 
 def run(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="loopcheck", description="Margins and step responses of the hover PID loops.")
     parser.add_argument("--json", action="store_true", help="print the table as JSON")
     parser.add_argument("--plot", type=Path, metavar="DIR", help="write Bode/step PNGs here")
@@ -182,7 +190,11 @@ def run(argv: Sequence[str] | None = None) -> int:
         print(_header(airframe, gains))
         print(format_table(results))
     if args.plot is not None:
-        for path in write_plots(loops, results, args.plot):
+        try:
+            written = write_plots(loops, results, args.plot)
+        except OSError as exc:
+            parser.error(f"--plot: cannot write to {args.plot}: {exc.strerror or exc}")
+        for path in written:
             print(f"wrote {path}", file=sys.stderr)
     failed = [f"{r.axis} {r.loop}" for r in results if not r.ok]
     if args.check and failed:

@@ -1,0 +1,136 @@
+"""Bad input to every command line: one clear line on stderr, exit status 2, no traceback,
+and nothing that existed before is touched (issue 13's cases, and more).
+
+Each case runs the command as a user would, in its own process. ``{tmp}`` in an argument
+is the case's temporary folder, which holds ``existing.mcap`` (a file that must survive),
+``ok.toml`` (a valid scenario), a non-UTF-8 and a binary scenario, a scenario whose
+behaviour file is not UTF-8, model files with missing or malformed keys, and a malformed
+``--expect`` sidecar.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+MODULES = {"sitl": "sitl.cli", "linktest": "link.cli", "perception": "perception.cli",
+           "flightlog": "tools.flightlog_cli", "loopcheck": "tools.loops"}
+EXISTING = b"an earlier flight that must not be lost\n" * 64
+BIG_SEED = "1180591620717411303424"
+
+CASES = [
+    # sitl run: numbers the clock cannot hold, and other bad numbers
+    ("sitl", "run", "--duration", "nan"),
+    ("sitl", "run", "--duration", "inf"),
+    ("sitl", "run", "--duration", "1e300"),
+    ("sitl", "run", "--duration", "-1"),
+    ("sitl", "run", "--kill-node-at", "inf"),
+    ("sitl", "run", "--kill-node-at", "nan"),
+    ("sitl", "run", "--kill-node-at", "-1"),
+    ("sitl", "run", "--seed", BIG_SEED, "--out", "{tmp}/existing.mcap", "--force"),
+    ("sitl", "run", "--seed", "-3"),
+    ("sitl", "run", "--link-cut=-5,-3"),
+    ("sitl", "run", "--link-cut=3,1"),
+    ("sitl", "run", "--link-cut=1,inf"),
+    ("sitl", "run", "--link-ber", "2"),
+    ("sitl", "run", "--link-drop", "nan"),
+    ("sitl", "run", "--scenario", "{tmp}/huge.toml"),
+    ("sitl", "run", "--scenario", "{tmp}/latin1.toml"),
+    ("sitl", "run", "--scenario", "{tmp}/binary.toml"),
+    ("sitl", "run", "--scenario", "{tmp}/bad_behaviour.toml"),
+    ("sitl", "run", "--scenario", "{tmp}/outside.toml"),
+    ("sitl", "run", "--scenario", "{tmp}/ok.toml", "--out", "{tmp}/existing.mcap"),
+    ("sitl", "run", "--subject", "kneel", "--duration", "1", "--out", "{tmp}/existing.mcap",
+     "--model", "{tmp}/no_name.pt", "--force"),
+    ("sitl", "bench", "--duration", "nan"),
+    ("sitl", "bench", "--duration", "-1"),
+    ("sitl", "bench", "--repeats", "0"),
+    ("sitl", "campaign", "--out", "{tmp}/campaign", "--duration", "inf"),
+    ("sitl", "campaign", "--out", "{tmp}/campaign", "--flights", "0"),
+    ("sitl", "campaign", "--out", "{tmp}/campaign", "--first-flight", "-1"),
+    ("sitl", "campaign", "--out", "{tmp}/campaign", "--workers", "0"),
+    # linktest
+    ("linktest", "loopback", "sim://", "--latency-ms", "inf"),
+    ("linktest", "loopback", "sim://", "--latency-ms", "-5"),
+    ("linktest", "loopback", "sim://", "--cut", "1:inf"),
+    ("linktest", "loopback", "sim://", "--frames", "0"),
+    ("linktest", "decode", "{tmp}/vectors.bin", "--expect", "{tmp}/bad_sidecar.json"),
+    ("linktest", "decode", "{tmp}/vectors.bin", "--expect", "{tmp}/latin1.toml"),
+    # flightlog
+    ("flightlog", "plot", "{tmp}/existing.mcap", "--out", "{tmp}/f.png", "--rate", "0"),
+    ("flightlog", "plot", "{tmp}/existing.mcap", "--out", "{tmp}/f.png", "--rate", "-1"),
+    ("flightlog", "plot", "{tmp}/existing.mcap", "--out", "{tmp}/f.png", "--rate", "nan"),
+    ("flightlog", "plot", "{tmp}/existing.mcap", "--out", "{tmp}/f.png", "--rate", "inf"),
+    ("flightlog", "plot", "{tmp}/existing.mcap", "--out", "{tmp}/f.png", "--rate", "1e9"),
+    ("flightlog", "plot", "{tmp}/existing.mcap", "--out", "{tmp}/f.xyz"),
+    ("flightlog", "plot", "{tmp}/existing.mcap", "--out", "{tmp}"),
+    ("flightlog", "export", "{tmp}/existing.mcap", "--csv", "{tmp}/csv", "--rate", "0"),
+    ("flightlog", "export", "{tmp}/existing.mcap", "--csv", "{tmp}/csv", "--rate", "1e9"),
+    # perception
+    ("perception", "eval", "--model", "{tmp}/no_name.pt", "--n", "4"),
+    ("perception", "eval", "--model", "{tmp}/bad_state_size.pt", "--n", "4"),
+    ("perception", "table", "--state-size", "9"),
+    ("perception", "train", "--model", "mlp", "--data", "{tmp}", "--seed", "1",
+     "--out", "{tmp}/existing.mcap/run"),
+    ("perception", "node", "--port", "loop://", "--frames", "{tmp}/existing.mcap/socket"),
+    ("perception", "node", "--lockstep", "--jitter-ms", "nan"),
+    ("perception", "node", "--lockstep", "--latency-ms", "-5"),
+    ("perception", "train", "--model", "mlp", "--data", "{tmp}", "--seed", BIG_SEED,
+     "--out", "{tmp}/run"),
+    # loopcheck
+    ("loopcheck", "--gain", "attitude_rate_hz=0"),
+    ("loopcheck", "--gain", "attitude_rate_hz=-500"),
+    ("loopcheck", "--gain", "attitude_rate_hz=nan"),
+    ("loopcheck", "--gain", "roll_rate.kp=nan"),
+    ("loopcheck", "--gain", "roll_rate.kp=inf"),
+    ("loopcheck", "--gain", "roll_rate.kp=x1e400"),
+    ("loopcheck", "--plot", "{tmp}/existing.mcap"),
+]
+
+
+@pytest.fixture(scope="module")
+def tmp(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("bad_input")
+    (folder / "existing.mcap").write_bytes(EXISTING)
+    ok = 'seed = 1\nduration_s = 1.0\n[mission]\nkind = "hover"\n'
+    (folder / "ok.toml").write_text(ok)
+    (folder / "huge.toml").write_text("duration_s = 1e308\n")
+    (folder / "latin1.toml").write_bytes('name = "caf\u00e9"\n'.encode("latin-1"))
+    (folder / "binary.toml").write_bytes(bytes(range(256)) * 4)
+    (folder / "behaviour.toml").write_bytes('name = "s\u00e9ance"\n'.encode("latin-1"))
+    (folder / "bad_behaviour.toml").write_text('[subject]\nbehaviour = "behaviour.toml"\n')
+    (folder / "outside.toml").write_text("[drone]\nposition_m = [50.0, 0.0, 0.0]\n")
+    torch.save({"format": "statefly-frontnet-model/1", "state_size": 1, "state_dict": {}},
+               folder / "no_name.pt")
+    torch.save({"format": "statefly-frontnet-model/1", "model": "mlp", "state_size": "one",
+                "state_dict": {}}, folder / "bad_state_size.pt")
+    (folder / "vectors.bin").write_bytes(b"\xfd" * 64)
+    (folder / "bad_sidecar.json").write_text(json.dumps({"frames": [{"name": "HEARTBEAT"}]}))
+    return folder
+
+
+def _snapshot(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+@pytest.mark.parametrize("case", CASES, ids=[" ".join(c) for c in CASES])
+def test_bad_input_is_one_line_exit_2_and_touches_nothing(case, tmp):
+    before = _snapshot(tmp)
+    command, *args = case
+    argv = [a.replace("{tmp}", str(tmp)) for a in args]
+    result = subprocess.run([sys.executable, "-m", MODULES[command], *argv], cwd=tmp,
+                            capture_output=True, text=True, timeout=120)
+    lines = result.stderr.strip().splitlines()
+    assert result.returncode == 2, (result.returncode, result.stderr[-2000:])
+    assert "Traceback" not in result.stderr
+    assert len(lines) == 1, result.stderr
+    assert lines[0].startswith(command) and "error" in lines[0]
+    assert _snapshot(tmp) == before
+    assert not list(tmp.glob("*.partial"))
