@@ -61,6 +61,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from perception.channel import NodeConfig
+from sitl.children import watch_parent
 from sitl.config import ConfigError
 from sitl.gap8 import NAMED_MODELS, ORACLE, NodeFailed, NodeProcess, model_label
 from sitl.scenario import Scenario, load_scenario
@@ -278,11 +279,13 @@ class FlightRunner:
 _worker_runner: FlightRunner | None = None
 
 
-def _start_worker(settings: RunnerSettings, start_node: bool) -> None:
+def _start_worker(settings: RunnerSettings, start_node: bool, driver_pid: int) -> None:
     global _worker_runner
     # Ctrl-C belongs to the driver; a worker (and its node, which inherits this) finishes
-    # the flight it is flying and is then shut down.
+    # the flight it is flying and is then shut down. If the driver dies (SIGKILL), nothing
+    # tells the worker: it would wait on its queue for ever, and the fork server with it.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    watch_parent(driver_pid)
     _worker_runner = FlightRunner(settings, start_node)
     # Pool workers leave through os._exit: atexit never runs, multiprocessing's finalizers do.
     multiprocessing.util.Finalize(_worker_runner, _worker_runner.close, exitpriority=10)
@@ -312,7 +315,7 @@ def local_results(specs: list[FlightSpec], settings: RunnerSettings, workers: in
                   start_node: bool) -> Iterator[tuple[FlightSpec, FlightResult]]:
     """Fly ``specs`` on a pool of ``workers`` processes of this machine."""
     pool = ProcessPoolExecutor(workers, mp_context=_pool_context(), initializer=_start_worker,
-                               initargs=(settings, start_node))
+                               initargs=(settings, start_node, os.getpid()))
     try:
         futures = {pool.submit(_fly_in_worker, spec): spec for spec in specs}
         waiting = set(futures)

@@ -11,8 +11,8 @@
     sitl bench [--duration SEC] [--repeats N] [--closed-loop] [--json]
 
 Exit status: 0 success, 1 the flight crashed (campaign: a flight crashed or failed), 2 bad
-input (one-line error), 130 Ctrl-C (the log is closed and kept; a campaign resumes when
-rerun).
+input (one-line error), 130 Ctrl-C or SIGTERM (the log is closed and kept; a campaign
+resumes when rerun).
 """
 
 from __future__ import annotations
@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import shlex
+import signal
 import sys
 import time
 from dataclasses import asdict, replace
@@ -319,8 +320,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _terminate_as_interrupt(signum, frame) -> None:
+    """SIGTERM (a service manager, ``kill``, a CI timeout) stops a flight or a campaign as
+    Ctrl-C does: logs finished, workers and nodes ended, the manifest consistent."""
+    raise KeyboardInterrupt
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.command in ("run", "campaign"):
+        signal.signal(signal.SIGTERM, _terminate_as_interrupt)
     try:
         return args.func(args)
     except ConfigError as exc:

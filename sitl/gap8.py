@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from perception import channel as ch
+from sitl.children import child_preexec
 
 NODE_COMMAND = (sys.executable, "-m", "perception.cli", "node", "--lockstep")
 #: What can play the GAP8, by name (anything else is a model path): the shipped CNNs, or
@@ -62,7 +63,8 @@ class NodeProcess:
         # holds would otherwise block.
         self._stderr = tempfile.TemporaryFile()
         self._proc = subprocess.Popen(NODE_COMMAND, stdin=subprocess.PIPE,
-                                      stdout=subprocess.PIPE, stderr=self._stderr, bufsize=0)
+                                      stdout=subprocess.PIPE, stderr=self._stderr, bufsize=0,
+                                      preexec_fn=child_preexec())
         self.channel = ch.Channel(self._proc.stdout, self._proc.stdin)
 
     @property

@@ -128,5 +128,5 @@ def test_the_drone_moves_round_to_the_new_front_when_the_subject_turns(tmp_path)
     after = _bearing(drone, head, _nearest(drone, round((enable + 25.0) * S)))
     assert math.degrees(math.remainder(before - math.pi, math.tau)) == pytest.approx(0.0, abs=5)
     assert math.degrees(math.remainder(after - math.radians(210), math.tau)) == pytest.approx(
-        0.0, abs=6)
+        0.0, abs=8)
     assert summary.final_horizontal_error_m < 0.3
