@@ -221,12 +221,17 @@ def read_meta(log: FlightLog) -> FlightMeta:
 
 
 def recovery_note(log: FlightLog) -> str | None:
-    """One line on a recovered (truncated) log, None for a finished one."""
-    if not log.recovered:
-        return None
-    share = 100.0 * log.valid_bytes / log.file_bytes if log.file_bytes else 0.0
-    return (f"{log.path}: truncated log (no footer) recovered up to its last complete record: "
-            f"{log.valid_bytes:,} of {log.file_bytes:,} bytes ({share:.1f} %)")
+    """One line on a recovered (truncated) or damaged log, None for an intact one."""
+    notes = []
+    if log.recovered:
+        share = 100.0 * log.valid_bytes / log.file_bytes if log.file_bytes else 0.0
+        notes.append(f"truncated log (no footer) recovered up to its last complete record: "
+                     f"{log.valid_bytes:,} of {log.file_bytes:,} bytes ({share:.1f} %)")
+    if log.damaged:
+        s = log.summary()
+        lost = "an unknown number of" if s.messages_lost is None else f"{s.messages_lost:,}"
+        notes.append(f"damaged log: {len(s.lost)} stretch(es) skipped, {lost} messages lost")
+    return f"{log.path}: " + "; ".join(notes) if notes else None
 
 
 # --- events and the moment the CNN was enabled -------------------------------------------

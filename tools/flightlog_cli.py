@@ -47,13 +47,13 @@ def _warn(message: str) -> None:
 
 def _each_log(paths: Sequence[str], read: Callable[[FlightLog], T]) -> list[T]:
     """``read`` applied to every log named (directories searched), with a progress bar on
-    a terminal and a warning for each recovered (truncated) file."""
+    a terminal and a warning for each recovered (truncated) or damaged file."""
     logs = fl.find_logs(paths)
     results = []
     for path in tqdm(logs, unit="log", disable=None if len(logs) > 1 else True,
                      leave=False, file=sys.stderr):
         log = open_log(path)
-        if log.recovered:
+        if log.recovered or log.damaged:
             _warn(fl.recovery_note(log))
         results.append(read(log))
     return results
@@ -125,6 +125,16 @@ def _meta_dict(meta: fl.FlightMeta) -> dict[str, Any]:
 # --- info ---------------------------------------------------------------------------------
 
 
+def _damage_text(s) -> str:
+    lost = "an unknown number of" if s.messages_lost is None else f"{s.messages_lost:,}"
+    ranges = "; ".join(
+        f"bytes {r.start:,}-{r.end:,} (t = "
+        f"{'?' if r.from_ns is None else f'{r.from_ns / 1e9:.3f}'} to "
+        f"{'?' if r.to_ns is None else f'{r.to_ns / 1e9:.3f}'} s)" for r in s.lost)
+    return (f"{len(s.lost)} damaged stretch(es) skipped, {lost} messages lost, "
+            f"{s.message_count:,} read: {ranges}")
+
+
 def cmd_info(args: argparse.Namespace) -> int:
     info = fl.log_info(open_log(args.file))
     meta, s = info.meta, info.summary
@@ -133,6 +143,9 @@ def cmd_info(args: argparse.Namespace) -> int:
             **_meta_dict(meta), "cnn_enable_s": meta.cnn_enable_s,
             "cnn_enabled_ns": info.enabled_ns, "file_bytes": s.file_bytes,
             "valid_bytes": s.valid_bytes, "messages": s.message_count,
+            "damaged": s.damaged, "messages_lost": s.messages_lost,
+            "lost": [{"start_byte": r.start, "end_byte": r.end, "from_ns": r.from_ns,
+                      "to_ns": r.to_ns} for r in s.lost],
             "start_ns": s.start_ns, "end_ns": s.end_ns, "duration_s": info.duration_s,
             "metadata": dict(meta.metadata),
             "topics": [{"topic": t.topic, "schema": t.schema, "messages": t.messages,
@@ -150,6 +163,8 @@ def cmd_info(args: argparse.Namespace) -> int:
         print(f"  RECOVERED: no footer (the writer did not finish); {s.message_count:,} "
               f"messages{upto} from the first {s.valid_bytes:,} of {s.file_bytes:,} bytes "
               f"({share:.1f} %); anything after the last complete record is lost")
+    if s.damaged:
+        print(f"  DAMAGED: {_damage_text(s)}")
     print(f"  scenario {meta.scenario} (behaviour {meta.behaviour or '?'}), subject "
           f"{meta.subject or '?'}, model {meta.model or '?'}, seed {meta.seed}"
           + (f", flight {meta.flight}" if meta.flight is not None else ""))
@@ -358,7 +373,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     if args.csv is None and args.tlog is None:
         raise fl.FlightlogError("export: give --csv DIR, --tlog OUT.tlog or both")
     log = open_log(args.file)
-    if log.recovered:
+    if log.recovered or log.damaged:
         _warn(fl.recovery_note(log))
     report: dict[str, Any] = {"file": str(log.path)}
     if args.csv is not None:

@@ -7,6 +7,12 @@ A file without a valid footer — its writer was killed, or it is still being wr
 after the last complete record is lost; the writer flushes every 0.5 s of simulated
 time, so that is at most the last half second.
 
+A file damaged in the middle (bytes zeroed or flipped: a chunk that does not decompress or
+fails its CRC) is *salvaged* (:mod:`tools.salvage`): every intact chunk is read, in file
+order, and the summary says which byte and time ranges were lost and, when the footer
+survived, how many messages (``damaged``, ``lost``, ``messages_lost``). Every chunk is
+checked when a log is first queried (~50 ms for a 13 MB flight).
+
 Messages come back as ``(topic, log_time_ns, dict)``; non-finite floats were logged as
 null and read as None. Every failure to read a file is a ``LogError`` whose one-line
 message starts with the file name.
@@ -31,6 +37,8 @@ from mcap.opcode import Opcode
 from mcap.reader import NonSeekingReader, SeekingReader
 from mcap.records import Channel, Message, Schema
 from mcap.summary import Summary
+
+from tools.salvage import LostRange, Salvage, SalvagedChannel, scan
 
 MAGIC = b"\x89MCAP0\r\n"
 _RECORD_HEADER = struct.Struct("<BQ")  # opcode, content length (bytes)
@@ -67,6 +75,9 @@ class LogSummary:
     topics: dict[str, TopicSummary]  # by topic name, sorted
     valid_bytes: int
     file_bytes: int
+    damaged: bool = False
+    lost: tuple[LostRange, ...] = ()
+    messages_lost: int | None = None   # None: unknown (no summary survived)
 
 
 class FlightLog:
@@ -87,6 +98,35 @@ class FlightLog:
                                     else _complete_prefix(f, self.file_bytes))
         except OSError as exc:
             raise LogError(f"{self.path}: cannot read ({exc.strerror or exc})") from None
+        self._salvage: Salvage | None = None
+        self._checked = False
+
+    @property
+    def damaged(self) -> bool:
+        """True when chunks between readable data were lost (module docstring)."""
+        return self._salvaged() is not None
+
+    def _salvaged(self) -> Salvage | None:
+        """The salvage of a damaged file (its chunks checked on the first call), or None
+        when every chunk is intact."""
+        if not self._checked:
+            self._checked = True
+            try:
+                with open(self.path, "rb") as f, mmap.mmap(f.fileno(), 0,
+                                                          access=mmap.ACCESS_READ) as view:
+                    found = scan(view, self.file_bytes)
+            except (OSError, ValueError) as exc:
+                raise LogError(f"{self.path}: cannot read ({exc})") from None
+            if found.damaged:
+                index = self._index
+                if index is not None:   # definitions lost with a chunk: the summary's
+                    for schema in index.schemas.values():
+                        found.schemas.setdefault(schema.id, schema.name)
+                    for ch in index.channels.values():
+                        found.channels.setdefault(ch.id, SalvagedChannel(
+                            ch.id, ch.schema_id, ch.topic, ch.message_encoding))
+                self._salvage = found
+        return self._salvage
 
     @property
     def recovered(self) -> bool:
@@ -96,6 +136,10 @@ class FlightLog:
     def messages(self, topics: str | Iterable[str] | None = None) -> Iterator[Entry]:
         """``(topic, log_time_ns, message)`` for the given topics (all when None)."""
         wanted = [topics] if isinstance(topics, str) else None if topics is None else list(topics)
+        salvage = self._salvaged()
+        if salvage is not None:
+            yield from self._salvaged_messages(salvage, wanted)
+            return
         for _, channel, message in self._records(wanted):
             if channel.message_encoding != "json":
                 raise LogError(f"{self.path}: topic {channel.topic} is encoded as "
@@ -107,8 +151,23 @@ class FlightLog:
                                f"{message.log_time} ns ({exc})") from None
             yield channel.topic, message.log_time, value
 
+    def _salvaged_messages(self, salvage: Salvage, wanted: list[str] | None
+                           ) -> Iterator[Entry]:
+        for channel_id, log_time, data in salvage.messages:
+            channel = salvage.channels.get(channel_id)
+            if channel is None or (wanted is not None and channel.topic not in wanted):
+                continue
+            try:
+                value = json.loads(data)
+            except ValueError:
+                continue   # inside a chunk that passed its CRC this cannot be our damage
+            yield channel.topic, log_time, value
+
     def metadata(self) -> dict[str, dict[str, str]]:
         """All metadata records, by name."""
+        salvage = self._salvaged()
+        if salvage is not None:
+            return dict(salvage.metadata)
         records: dict[str, dict[str, str]] = {}
         with self._reader() as reader:
             try:
@@ -129,6 +188,9 @@ class FlightLog:
         schemas: dict[int, Schema] = {}
         start_ns = end_ns = None
         index = self._index
+        salvage = self._salvaged()
+        if salvage is not None:
+            return self._salvaged_summary(salvage)
         if index is not None and index.statistics is not None:
             stats = index.statistics
             counts = dict(stats.channel_message_counts)
@@ -152,6 +214,25 @@ class FlightLog:
                           message_count=sum(counts.values()), start_ns=start_ns, end_ns=end_ns,
                           topics=dict(sorted(topics.items())), valid_bytes=self.valid_bytes,
                           file_bytes=self.file_bytes)
+
+    def _salvaged_summary(self, salvage: Salvage) -> LogSummary:
+        counts: dict[int, int] = {}
+        times = []
+        for channel_id, log_time, _ in salvage.messages:
+            if channel_id in salvage.channels:
+                counts[channel_id] = counts.get(channel_id, 0) + 1
+                times.append(log_time)
+        topics = {ch.topic: TopicSummary(ch.topic, salvage.schemas.get(ch.schema_id, ""),
+                                         counts.get(ch.id, 0))
+                  for ch in salvage.channels.values()}
+        read = sum(counts.values())
+        stats = None if self._index is None else self._index.statistics
+        return LogSummary(path=self.path, recovered=self.recovered, message_count=read,
+                          start_ns=min(times, default=None), end_ns=max(times, default=None),
+                          topics=dict(sorted(topics.items())), valid_bytes=self.file_bytes
+                          - sum(r.end - r.start for r in salvage.lost),
+                          file_bytes=self.file_bytes, damaged=True, lost=tuple(salvage.lost),
+                          messages_lost=None if stats is None else stats.message_count - read)
 
     def _records(self, topics: list[str] | None
                  ) -> Iterator[tuple[Schema | None, Channel, Message]]:
