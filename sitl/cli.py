@@ -124,17 +124,27 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     scenario = _link_faults(args, _scenario(args))
     perception = _perception(args, scenario)
+    # Ctrl-C and SIGTERM, from here to the end, only ask the flight to stop: it ends after
+    # the tick in progress and the log is closed whole and kept, however many arrive.
+    received: list[int] = []
+    previous = {signum: signal.signal(signum, lambda n, frame: received.append(n))
+                for signum in (signal.SIGINT, signal.SIGTERM)}
     # The node's start-up (torch, the model) is the command's longest: it starts before
     # the world's own imports (the flight stack, JSBSim) so that the two overlap.
     node = NodeProcess() if perception is not None else None
     try:
-        return _run_flight(args, scenario, perception, node)
+        return _run_flight(args, scenario, perception, node, stop=received.__len__)
     finally:
         if node is not None:
             node.close()
+        for signum, handler in previous.items():
+            # Interrupted, the command is on its way out: a late signal must not turn the
+            # clean exit into a traceback.
+            signal.signal(signum, signal.SIG_IGN if received else handler)
 
 
-def _run_flight(args: argparse.Namespace, scenario, perception, node) -> int:
+def _run_flight(args: argparse.Namespace, scenario, perception, node,
+                stop=None) -> int:
     """Fly ``scenario`` with ``node`` (started by the caller, None without a CNN)."""
     from sitl.gap8 import NodeFailed
     from sitl.world import World
@@ -159,7 +169,7 @@ def _run_flight(args: argparse.Namespace, scenario, perception, node) -> int:
             except ValueError as exc:
                 raise ConfigError(f"--kill-node-at: {exc}") from None
         try:
-            summary = world.run(realtime=args.realtime, progress=not args.json)
+            summary = world.run(realtime=args.realtime, progress=not args.json, stop=stop)
         except NodeFailed as exc:
             raise ConfigError(f"perception node: {exc}") from None
     except KeyboardInterrupt:
@@ -320,16 +330,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _terminate_as_interrupt(signum, frame) -> None:
-    """SIGTERM (a service manager, ``kill``, a CI timeout) stops a flight or a campaign as
-    Ctrl-C does: logs finished, workers and nodes ended, the manifest consistent."""
-    raise KeyboardInterrupt
-
-
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if args.command in ("run", "campaign"):
-        signal.signal(signal.SIGTERM, _terminate_as_interrupt)
+    if args.command == "campaign":
+        # SIGTERM (kill, a service manager, a CI timeout) stops a campaign as Ctrl-C does:
+        # logs finished, workers and nodes ended, the manifest consistent. (``run`` sets
+        # its own handlers: cmd_run.)
+        signal.signal(signal.SIGTERM, signal.default_int_handler)
     try:
         return args.func(args)
     except ConfigError as exc:

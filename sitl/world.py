@@ -28,7 +28,10 @@ component at the end never changes the noise of the others.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import signal
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -84,6 +87,29 @@ NEVER_AGAIN_NS = 10**18
 LINK_LOG_HZ = 10.0
 #: /scene is sent when the person moves, and at least this often (ns).
 SCENE_REFRESH_NS = 1_000_000_000
+
+
+@contextlib.contextmanager
+def _interrupts_between_ticks(received: list[int]):
+    """While a flight runs, Ctrl-C and SIGTERM (where they would raise KeyboardInterrupt,
+    Python's default) only note the signal in ``received``; the clock stops after the tick
+    in progress and the log is closed whole, footer and all. Raised at a random bytecode,
+    the KeyboardInterrupt could land inside a log write, which leaves the chunk in progress
+    untrustworthy and the file without a footer (one Ctrl-C in five did; two in quick
+    succession, most of the time). A handler that is not the default (a campaign worker
+    ignores Ctrl-C) is left alone, and so is any thread but the main one."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {}
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        if signal.getsignal(signum) is signal.default_int_handler:
+            previous[signum] = signal.signal(signum, lambda n, frame: received.append(n))
+    try:
+        yield
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
 
 
 @dataclass
@@ -515,27 +541,35 @@ class World:
     # -- running ----------------------------------------------------------------------------
 
     def run(self, duration_s: float | None = None, realtime: bool = False,
-            progress: bool = False) -> FlightSummary:
+            progress: bool = False, stop: Callable[[], bool] | None = None) -> FlightSummary:
         """Fly the scenario (or ``duration_s`` of it) and close the log, even on Ctrl-C.
-        ``progress`` shows a bar of simulated seconds (on a terminal only)."""
+        ``progress`` shows a bar of simulated seconds (on a terminal only). ``stop``, if
+        given, is asked after every tick; when it is true the flight ends there, the log
+        is closed whole and KeyboardInterrupt is raised, as for Ctrl-C."""
         duration_s = self.scenario.duration_s if duration_s is None else duration_s
         bar = tqdm(total=round(duration_s), unit="sim s", disable=not progress or None, leave=False)
         if not bar.disable:
             self.clock.add_task("progress", period_ns(1), lambda t: bar.update(1))
         start = time.perf_counter()
+        interrupts: list[int] = []
         try:
-            if self._perception is not None:
-                self.bridge = Gap8Bridge(self._node, self._node.ready())
-            if self.log is not None:
-                t0 = self.clock.now_ns
-                self.log.write("/tf", t0, schemas.frame_transform(t0, "drone", "camera",
-                                                                  CAMERA_OFFSET_M, IDENTITY_Q))
-            self.clock.run_until(self.clock.now_ns + round(duration_s * 1e9), realtime=realtime)
+            with _interrupts_between_ticks(interrupts):
+                if self._perception is not None:
+                    self.bridge = Gap8Bridge(self._node, self._node.ready())
+                if self.log is not None:
+                    t0 = self.clock.now_ns
+                    self.log.write("/tf", t0, schemas.frame_transform(
+                        t0, "drone", "camera", CAMERA_OFFSET_M, IDENTITY_Q))
+                self.clock.run_until(
+                    self.clock.now_ns + round(duration_s * 1e9), realtime=realtime,
+                    stop=lambda: bool(interrupts) or (stop is not None and stop()))
         finally:
             bar.close()
             self._stop_node()
             if self.log is not None:
                 self.log.close()
+        if interrupts or (stop is not None and stop()):
+            raise KeyboardInterrupt
         wall = time.perf_counter() - start
         truth = self.truth()
         bridge = self.bridge

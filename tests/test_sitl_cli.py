@@ -66,7 +66,9 @@ def _default_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
-def test_ctrl_c_finishes_the_log_cleanly(tmp_path):
+@pytest.mark.parametrize("second_after_s", [None, 0.002, 0.02, 0.05])
+def test_ctrl_c_finishes_the_log_cleanly(tmp_path, second_after_s):
+    # Once, or twice in quick succession: the log gets its footer either way.
     out = tmp_path / "long.mcap"
     proc = subprocess.Popen([sys.executable, "-m", "sitl.cli", "run", "--scenario", "hover",
                              "--duration", "600", "--realtime", "--out", str(out)], cwd=ROOT,
@@ -79,6 +81,9 @@ def test_ctrl_c_finishes_the_log_cleanly(tmp_path):
         time.sleep(0.1)
     time.sleep(1.0)
     proc.send_signal(signal.SIGINT)
+    if second_after_s is not None:
+        time.sleep(second_after_s)
+        proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 130
     assert "log kept" in err and "Traceback" not in err
@@ -112,7 +117,9 @@ def _clean_error(result, fragment):
     assert result.returncode == 2
     assert "Traceback" not in result.stderr
     lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("sitl: error: ") and fragment in lines[0]
+    # "sitl: error: " from the command, "sitl run: error: " from its argument parser.
+    assert len(lines) == 1 and lines[0].startswith("sitl") and fragment in lines[0]
+    assert ": error: " in lines[0]
 
 
 def test_bad_input_is_one_line_and_exit_2(tmp_path):
