@@ -51,21 +51,25 @@ def check_seed(name: str, value: object) -> int:
 
 
 def number(kind: type = float, *, low: float | None = None, high: float | None = None,
-           low_open: bool = False) -> Callable[[str], float | int]:
+           low_open: bool = False, what: str | None = None) -> Callable[[str], float | int]:
     """An argparse type: ``kind`` (int or float) parsed from the text, then
-    :func:`check_number`."""
+    :func:`check_number`; ``what`` names the accepted values in the error instead
+    ("must be WHAT, got TEXT")."""
 
     def parse(text: str) -> float | int:
         try:
             value = kind(text)
         except ValueError:
             raise argparse.ArgumentTypeError(
-                f"must be {'an integer' if kind is int else 'a number'}, got {text!r}") from None
+                f"must be {what or ('an integer' if kind is int else 'a number')}, "
+                f"got {text!r}") from None
         try:
             return check_number("the value", value, low=low, high=high, low_open=low_open,
                                 integer=kind is int)
         except ValueError as exc:
-            raise argparse.ArgumentTypeError(str(exc).removeprefix("the value ")) from None
+            message = f"must be {what}, got {text}" if what else str(exc).removeprefix(
+                "the value ")
+            raise argparse.ArgumentTypeError(message) from None
 
     parse.__name__ = kind.__name__   # argparse names the type in "invalid ... value"
     return parse
@@ -73,7 +77,7 @@ def number(kind: type = float, *, low: float | None = None, high: float | None =
 
 def seed(text: str) -> int:
     """A ``--seed``: an integer in 0 .. :data:`MAX_SEED`."""
-    return number(int, low=0, high=MAX_SEED)(text)
+    return number(int, low=0, high=MAX_SEED, what="a non-negative integer below 2**63")(text)
 
 
 #: ``--duration``-like options: seconds, above 0, at most a day.
@@ -81,7 +85,7 @@ duration = number(float, low=0.0, low_open=True, high=MAX_DURATION_S)
 #: A moment in a flight (s): 0 .. a day.
 moment = number(float, low=0.0, high=MAX_DURATION_S)
 #: A probability.
-probability = number(float, low=0.0, high=1.0)
+probability = number(float, low=0.0, high=1.0, what="a probability in [0, 1]")
 
 
 def read_text(path: str | os.PathLike[str], what: str = "file") -> str:
