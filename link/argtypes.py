@@ -39,7 +39,9 @@ def check_number(name: str, value: object, *, low: float | None = None,
     if not math.isfinite(value):
         raise ValueError(f"{name} must be a finite number, got {value!r}")
     if low is not None and (value <= low if low_open else value < low):
-        raise ValueError(f"{name} must be {'>' if low_open else '>='} {low:g}, got {value:g}")
+        bound = ("positive" if low_open else "non-negative") if low == 0 else (
+            f"{'>' if low_open else '>='} {low:g}")
+        raise ValueError(f"{name} must be {bound}, got {value:g}")
     if high is not None and value > high:
         raise ValueError(f"{name} must be <= {high:g}, got {value:g}")
     return value

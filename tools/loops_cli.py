@@ -70,10 +70,12 @@ def apply_gain(gains: ControllerGains, spec: str) -> ControllerGains:
     except ValueError:
         raise ValueError(f"{spec!r}: {value!r} is not a number") from None
     new = old * number if value.startswith("x") else number
-    # A loop rate must be a positive frequency; every gain a finite number (NaN or
-    # infinity leaves the loop analysis nothing to compute).
-    check_number(spec, new, low=0.0 if field_name.endswith("_hz") else None,
-                 low_open=field_name.endswith("_hz"))
+    # A loop rate must be a positive frequency, a filter's cut-off a non-negative one (0:
+    # off, as in the firmware); every gain a finite number (NaN or infinity leaves the
+    # loop analysis nothing to compute).
+    which = param or field_name
+    check_number(spec, new, low=0.0 if which.endswith("_hz") else None,
+                 low_open=which.endswith("_rate_hz"))
     if param:
         return replace(gains, **{field_name: replace(current, **{param: new})})
     return replace(gains, **{field_name: new})
