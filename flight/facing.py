@@ -16,9 +16,13 @@ every phi at face value.
 * while the filtered facing (the follower's phi filter, in world) stays within
   ``engage_rad`` of the held one, the held facing does not move: noise and any constant
   offset below the threshold cost nothing, and the drone holds its station;
-* when it stays beyond ``engage_rad`` for ``dwell_s`` (a real turn, not a noise spike), the
-  filtered facing of that moment becomes the goal, and the held facing turns to it at
-  ``slew_radps`` at most; once there it is held again. The goal is fixed when the move
+* when it stays beyond ``engage_rad`` for ``dwell_s`` (a real turn, not a noise spike)
+  while the drone holds its station (within ``station_m`` of its target), the filtered
+  facing of that moment becomes the goal, and the held facing turns to it at
+  ``slew_radps`` at most; once there it is held again. No turn starts on the approach:
+  there the subject is small in the image and its phi least reliable, and a turn taken on
+  a passing error (seen at ~2 m: +20° for a second) left the drone 20° off the front,
+  which the threshold then never undid. The goal is fixed when the move
   begins: a phi that is relative to the drone moves with the drone, and chasing it
   (instead of a goal taken once) is exactly the orbit.
 
@@ -48,11 +52,13 @@ class FacingConfig:
     #: Turn rate of the held facing towards a new goal: at 1.3 m, 0.6 rad/s moves the
     #: target at ~0.8 m/s, inside the follow's 1.2 m/s.
     slew_radps: float = 0.6
+    #: A turn starts only while the drone is this close to its target (horizontal, m).
+    station_m: float = 0.5
 
     def __post_init__(self) -> None:
         if self.mode not in ("anchored", "direct"):
             raise ValueError(f"facing mode must be 'anchored' or 'direct', got {self.mode!r}")
-        for name in ("engage_rad", "dwell_s", "slew_radps"):
+        for name in ("engage_rad", "dwell_s", "slew_radps", "station_m"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"facing {name} must be a positive number, got {value!r}")
@@ -70,9 +76,11 @@ class FacingAnchor:
         #: Turns taken (a goal accepted), for the log and the tests.
         self.turns = 0
 
-    def update(self, t_ns: int, filtered: float, line_of_sight: float) -> float:
+    def update(self, t_ns: int, filtered: float, line_of_sight: float,
+               at_station: bool = True) -> float:
         """The facing to place the target on at ``t_ns``, from the filtered facing in world
-        and the line of sight from the head to the drone (both rad)."""
+        and the line of sight from the head to the drone (both rad); ``at_station``: the
+        drone is within ``station_m`` of its target (a turn may start)."""
         cfg = self.config
         if cfg.mode == "direct":
             return filtered
@@ -82,7 +90,8 @@ class FacingAnchor:
         dt = max(0.0, (t_ns - self._t_ns) / 1e9)
         self._t_ns = t_ns
         if self.goal is None:
-            if abs(math.remainder(filtered - self.held, math.tau)) > cfg.engage_rad:
+            if at_station and abs(math.remainder(filtered - self.held, math.tau)) > (
+                    cfg.engage_rad):
                 if self._beyond_since_ns is None:
                     self._beyond_since_ns = t_ns
                 elif t_ns - self._beyond_since_ns >= cfg.dwell_s * 1e9:

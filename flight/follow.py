@@ -232,7 +232,11 @@ class Follower:
         cfg = self.config
         (hx, hy, hz), filtered_facing, (svx, svy, svz) = subject
         x, y, z = state.position
-        facing = self.facing.update(t_ns, filtered_facing, math.atan2(y - hy, x - hx))
+        last = self.target
+        at_station = last is not None and math.hypot(last[0] - x, last[1] - y) <= (
+            cfg.facing.station_m)
+        facing = self.facing.update(t_ns, filtered_facing, math.atan2(y - hy, x - hx),
+                                    at_station)
         target = (hx + cfg.distance_m * math.cos(facing), hy + cfg.distance_m * math.sin(facing),
                   min(cfg.max_height_m, max(cfg.min_height_m, hz)))
         self.target = target

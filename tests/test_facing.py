@@ -130,3 +130,20 @@ def test_the_drone_moves_round_to_the_new_front_when_the_subject_turns(tmp_path)
     assert math.degrees(math.remainder(after - math.radians(210), math.tau)) == pytest.approx(
         0.0, abs=8)
     assert summary.final_horizontal_error_m < 0.3
+
+
+def test_no_turn_starts_off_station_but_one_under_way_finishes():
+    anchor = FacingAnchor()
+    anchor.update(0, 0.0, 0.0)
+    # 3 s of a filtered facing 60° off while the drone is still approaching: no turn.
+    assert all(anchor.update(k * 10 * MS, 60 * DEG, 0.0, at_station=False) == 0.0
+               for k in range(1, 301))
+    # At station the turn starts after the dwell ...
+    k = 301
+    while anchor.goal is None:
+        anchor.update(k * 10 * MS, 60 * DEG, 0.0, at_station=True)
+        k += 1
+    # ... and finishes even if the drone, moving round, is no longer at station.
+    for j in range(k, k + 300):
+        held = anchor.update(j * 10 * MS, 60 * DEG, 0.0, at_station=False)
+    assert held == pytest.approx(60 * DEG) and anchor.turns == 1
