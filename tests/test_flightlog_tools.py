@@ -37,7 +37,9 @@ Pose = tuple[float, float, float, float]
 
 
 def flight_meta(model: str, scenario: str = "kneel", subject: int = 1, seed: int = 1,
-                flight: int | None = None, cnn_enable_s: float = 2.0) -> dict[str, Any]:
+                flight: int | None = None, cnn_enable_s: float = 0.0) -> dict[str, Any]:
+    """Metadata of a synthetic flight; by default the CNN is enabled from the start, so
+    every frame is in the MAE's ``experiment`` window."""
     meta: dict[str, Any] = {
         "scenario": {"name": scenario, "seed": seed, "subject": {"id": subject,
                                                                   "behaviour": scenario},
@@ -101,6 +103,24 @@ def png_size(path: Path) -> tuple[int, int]:
 
 
 # --- MAE ----------------------------------------------------------------------------------
+
+
+def test_the_experiment_window_scores_from_the_cnn_enable(tmp_path: Path, capsys) -> None:
+    # Ten frames 21 ms apart, the CNN enabled at 100 ms: frames 4..9 (84..189 ms... from
+    # capture 105 ms) are the experiment. Errors 1.0 before the enable, 0.2 after.
+    messages = []
+    for i in range(10):
+        capture = (i + 1) * 21 * MS
+        error = 1.0 if capture < 100 * MS else 0.2
+        pose = (2.0, 0.1, 0.4, 0.2)
+        messages.append(("/perception/truth", capture, truth(capture, pose)))
+        messages.append(("/perception/prediction", capture + 30 * MS, prediction(
+            capture, tuple(p + error for p in pose))))
+    log = write_log(tmp_path / "w.mcap", flight_meta("stateful", cnn_enable_s=0.1), messages)
+    experiment = run_json(capsys, "mae", str(log))["flights"][0]
+    whole = run_json(capsys, "mae", str(log), "--window", "whole")["flights"][0]
+    assert experiment["n"] == 6 and experiment["mae"]["z"] == pytest.approx(0.2)
+    assert whole["n"] == 10 and whole["mae"]["z"] == pytest.approx((4 * 1.0 + 6 * 0.2) / 10)
 
 
 def test_mae_of_one_flight_matches_the_hand_computed_values(tmp_path: Path, capsys) -> None:
@@ -413,7 +433,7 @@ def test_info_reports_topics_rates_metadata_and_events(tmp_path: Path, capsys) -
     messages.append(("/events", 500 * MS, schemas.log_line(
         500 * MS, schemas.LogLevel.INFO, "follow enabled (CNN output enabled)", "stm32")))
     log = write_log(tmp_path / "info.mcap", flight_meta("stateless", "stand", 2, seed=7,
-                                                         flight=3), messages)
+                                                         flight=3, cnn_enable_s=2.0), messages)
     info = run_json(capsys, "info", str(log))
     assert (info["scenario"], info["behaviour"], info["subject"], info["model"], info["seed"],
             info["flight"]) == ("stand", "stand", "2", "stateless", 7, 3)
@@ -582,10 +602,13 @@ def test_a_real_flight_has_the_topics_and_an_oracle_mae_of_zero(real_flight: Pat
     assert len(enabled) == 1 and info["cnn_enabled_ns"] == enabled[0]["t_ns"]
     assert topics["/perception/truth"]["rate_hz"] == pytest.approx(48.0, rel=0.01)
 
-    report = run_json(capsys, "mae", str(real_flight))
+    report = run_json(capsys, "mae", str(real_flight), "--window", "whole")
     (flight,) = report["flights"]
     assert flight["model"] == "oracle" and flight["unmatched"] == 0 and flight["invalid"] == 0
     assert flight["n"] == topics["/perception/prediction"]["messages"] > 100
+    # The experiment: only the frames from the CNN enable on.
+    (experiment,) = run_json(capsys, "mae", str(real_flight))["flights"]
+    assert 0 < experiment["n"] < flight["n"]
     # The oracle sends the truth as float32: errors are rounding only.
     assert max(flight["mae"].values()) < 1e-6
 

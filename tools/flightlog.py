@@ -15,7 +15,12 @@ same camera frame, and REFERENCE §9 says to align by capture, never by arrival)
 prediction with ``valid`` false or a null output is *invalid*; a valid one without a truth
 record is *unmatched*; both are counted and left out. Errors are prediction − truth, x y z
 in m, phi in rad wrapped to (−π, π]. A group's MAE is pooled: the mean over every matched
-prediction of its flights (each frame weighs the same, as a test set's MAE does).
+prediction of its flights (each frame weighs the same, as a test set's MAE does). The
+window (:data:`WINDOWS`): ``experiment`` (the default) scores the frames captured from t = 0,
+the moment the CNN output was enabled, as the paper scores its in-field flights (the CNN
+in the loop, from the enable to the end); ``whole`` scores every frame, the hover before
+the enable too (what ``sitl run`` prints: the node runs from take-off, but its output is
+not used until the enable).
 
 **The in-field figure** (:func:`follow_curves`). Per flight, t = 0 is the moment the CNN
 output was enabled: the ``/events`` line containing "follow enabled" (the moment the flight
@@ -106,6 +111,8 @@ BASELINE_MODEL = "stateless"
 NEW_MODEL = "stateful"
 #: The /events line that marks the CNN output being enabled.
 ENABLE_EVENT = "follow enabled"
+WINDOWS = ("experiment", "whole")
+DEFAULT_WINDOW = "experiment"
 CONFIDENCE = 0.90
 PLOT_RATE_HZ = 10.0
 #: Linear resampling never bridges a gap longer than this (ns).
@@ -353,11 +360,18 @@ def _pose(message: Mapping[str, Any]) -> list[float]:
     return [math.nan if message.get(k) is None else float(message[k]) for k in OUTPUTS]
 
 
-def read_poses(log: FlightLog) -> PoseSeries:
-    """``/perception/prediction`` and ``/perception/truth`` of a log."""
+def read_poses(log: FlightLog, events: list[Event] | None = None) -> PoseSeries:
+    """``/perception/prediction`` and ``/perception/truth`` of a log; ``events``, if
+    given, collects the ``/events`` lines of the same pass."""
     predictions: list[tuple[int, int, list[float], bool]] = []
     truths: dict[int, list[float]] = {}
-    for topic, t_ns, m in log.messages(("/perception/prediction", "/perception/truth")):
+    topics = ["/perception/prediction", "/perception/truth"]
+    if events is not None:
+        topics.append("/events")
+    for topic, t_ns, m in log.messages(topics):
+        if topic == "/events":
+            events.append(event_of(t_ns, m))
+            continue
         pose = _pose(m)
         if topic == "/perception/truth":
             # A truth with a null output cannot score a prediction: as if absent.
@@ -398,9 +412,25 @@ class FlightMae:
     predictions: int
 
 
-def flight_mae(log: FlightLog) -> FlightMae:
+def flight_mae(log: FlightLog, window: str = DEFAULT_WINDOW) -> FlightMae:
+    """The MAE of one flight's predictions over ``window`` (module docstring); a flight
+    without a t = 0 is scored whole."""
+    if window not in WINDOWS:
+        raise FlightlogError(f"unknown window {window!r}; choose from {', '.join(WINDOWS)}")
     meta = read_meta(log)
-    poses = read_poses(log)
+    if window == "whole":
+        poses = read_poses(log)
+    else:
+        events: list[Event] = []
+        everything = read_poses(log, events=events)
+        enabled = enable_time_ns(sorted(events, key=lambda e: e.t_ns), meta)
+        keep = (np.ones(len(everything.capture_ns), bool) if enabled is None
+                else everything.capture_ns >= enabled)
+        keep_truth = (np.ones(len(everything.truth_capture_ns), bool) if enabled is None
+                      else everything.truth_capture_ns >= enabled)
+        poses = PoseSeries(everything.capture_ns[keep], everything.predicted[keep],
+                           everything.valid[keep], everything.truth_capture_ns[keep_truth],
+                           everything.truth[keep_truth])
     errors, unmatched, invalid = pose_errors(poses)
     mae = ({o: float(v) for o, v in zip(OUTPUTS, np.abs(errors).mean(axis=0))}
            if len(errors) else None)

@@ -229,7 +229,7 @@ def format_mae_table(flights: Sequence[fl.FlightMae], groups: Sequence[fl.GroupM
 
 
 def cmd_mae(args: argparse.Namespace) -> int:
-    flights = _each_log(args.paths, fl.flight_mae)
+    flights = _each_log(args.paths, lambda log: fl.flight_mae(log, args.window))
     groups = fl.group_mae(flights, args.by)
     changes = fl.model_changes(groups, *args.models)
     if args.json:
@@ -263,7 +263,7 @@ def cmd_hold(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    flights = _each_log(args.paths, fl.flight_mae)
+    flights = _each_log(args.paths, lambda log: fl.flight_mae(log, args.window))
     result = fl.compare(flights, *args.models)
     if args.json:
         _print_json({
@@ -414,6 +414,9 @@ def build_parser() -> argparse.ArgumentParser:
     models = dict(type=_models, default=(fl.BASELINE_MODEL, fl.NEW_MODEL), metavar="BASE,NEW",
                   help=f"the two models compared (default: {fl.BASELINE_MODEL},{fl.NEW_MODEL})")
     paths = dict(nargs="+", metavar="FILE|DIR", help="flight logs, or directories of *.mcap")
+    window = dict(choices=fl.WINDOWS, default=fl.DEFAULT_WINDOW,
+                  help="experiment: frames from the CNN enable on, as the paper scores its "
+                       "flights (default); whole: every frame, the hover before it too")
 
     p = sub.add_parser("info", help="topics, counts, rates, metadata and events of one log",
                        description="What one flight log holds: topics with counts and rates, "
@@ -432,6 +435,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"comma-separated group keys from {','.join(fl.GROUP_KEYS)} "
                         f"(default: {','.join(fl.DEFAULT_GROUP_BY)})")
     p.add_argument("--models", **models)
+    p.add_argument("--window", **window)
     p.add_argument("--json", action="store_true", help="per flight and per group: mae and n")
     p.set_defaults(func=cmd_mae)
 
@@ -469,6 +473,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "change in %, the paired Wilcoxon signed-rank p.")
     p.add_argument("paths", **paths)
     p.add_argument("--models", **models)
+    p.add_argument("--window", **window)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=cmd_compare)
 
