@@ -3,7 +3,8 @@
 #   1. 30-s flights of the stateful model, stand and kneel x subjects 1-3 x two fresh seeds
 #      (flights 100 and 101: seeds no default campaign flies), judged by `flightlog hold`;
 #   2. `sitl run --subject kneel` for seeds 1-5;
-#   3. the default campaign (60 flights): MAE, paired comparison, follow quality, figure.
+#   3. the default campaign (60 flights): MAE and the paired comparison (from the CNN
+#      enable, and over the whole flight), follow quality, the in-field figure.
 #
 # usage: scripts/station_keeping.sh OUT_DIR [WORKERS]
 set -euo pipefail
@@ -26,5 +27,6 @@ flightlog hold "$out/kneel" --by model,scenario | tee "$out/kneel.txt"
 sitl campaign --out "$out/campaign" --workers "$workers"
 flightlog mae "$out/campaign" | tee "$out/campaign-mae.txt"
 flightlog compare "$out/campaign" | tee "$out/campaign-compare.txt"
+flightlog compare "$out/campaign" --window whole | tee "$out/campaign-compare-whole.txt"
 flightlog hold "$out/campaign" | tee "$out/campaign-hold.txt"
 flightlog plot "$out/campaign" --out "$out/infield.png"
