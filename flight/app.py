@@ -1,7 +1,7 @@
 """The STM32 app: the stabilizer loop and everything around it, one object per drone.
 
 Like the firmware's stabilizer task, :meth:`FlightApp.tick` runs once per millisecond and
-calls, each at its own rate (REFERENCE §5):
+calls, each at its own rate (docs/reference.md §5):
 
 =============================  ========  ==============================================
 module                         rate      in → out

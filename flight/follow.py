@@ -1,4 +1,4 @@
-"""The Frontnet follow behaviour of the STM32 (REFERENCE §5, the paper's closed-loop app).
+"""The Frontnet follow behaviour of the STM32 (docs/reference.md §5, the paper's closed-loop app).
 
 Each subject pose from the GAP8 is in the ``base`` frame of the moment its camera frame was
 captured (origin at the camera, the drone's yaw, level). It is moved into ``world`` with
@@ -46,7 +46,7 @@ class SubjectPose:
 
 @dataclass(frozen=True)
 class FollowConfig:
-    """Defaults: the paper's in-field experiment and the Frontnet app (REFERENCE §5)."""
+    """Defaults: the paper's in-field experiment and the Frontnet app (docs/reference.md §5)."""
 
     distance_m: float = 1.3
     approach_time_s: float = 1.0

@@ -88,7 +88,7 @@ class Setpoint:
 class Control:
     """The controller's output in the mixer's raw units (the firmware's control_t):
     ``thrust`` 0..65535 PWM-equivalent, ``roll``/``pitch``/``yaw`` differential PWM that
-    the legacy mixer adds and subtracts (REFERENCE §4): +roll lowers the right side,
+    the legacy mixer adds and subtracts (docs/reference.md §4): +roll lowers the right side,
     +pitch raises the nose, +yaw turns clockwise."""
 
     thrust: float

@@ -1,7 +1,7 @@
 """The firmware's legacy power distribution (``power_distribution_quadrotor.c``,
 ``powerDistributionLegacy`` + ``powerDistributionCap``): ``Control`` → four motor PWMs.
 
-Motors (REFERENCE §4): M1 front-right, M2 back-right, M3 back-left, M4 front-left. With
+Motors (docs/reference.md §4): M1 front-right, M2 back-right, M3 back-left, M4 front-left. With
 r = roll/2 and p = pitch/2 (truncated toward zero: the firmware stores them as int16)::
 
     m1 = T − r + p + y      m2 = T − r − p − y

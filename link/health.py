@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-#: The Frontnet app holds position when no pose arrived for 750 ms (REFERENCE §5).
+#: The Frontnet app holds position when no pose arrived for 750 ms (docs/reference.md §5).
 DEFAULT_LINK_TIMEOUT_NS = 750_000_000
 
 

@@ -4,7 +4,7 @@ A transport is anything with ``write(bytes)``, ``read(timeout_s) -> bytes`` (wha
 arrived, waiting at most ``timeout_s`` for the first byte) and ``close()``; the simulated
 wire's ends (:class:`link.wire.WireEnd`) are one.
 
-pyserial pitfalls handled here (REFERENCE §6): ``loop://`` blocks forever on a write
+pyserial pitfalls handled here (docs/reference.md §6): ``loop://`` blocks forever on a write
 larger than its 4096-byte queue with no reader, so every serial write has a timeout and
 fails with a clear error instead; a pty ignores the baud rate, so timing that matters is
 modelled by the simulated wire, never expected from a pty. URLs are opened with pyserial

@@ -22,7 +22,7 @@ import numpy as np
 
 BITS_PER_BYTE = 10  # 8N1
 NS_PER_S = 1_000_000_000
-DEFAULT_BAUD = 115_200  # AI-deck UART before 2022; 576000 since (REFERENCE §6)
+DEFAULT_BAUD = 115_200  # AI-deck UART before 2022; 576000 since (docs/reference.md §6)
 
 
 @dataclass(frozen=True)

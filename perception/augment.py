@@ -6,7 +6,7 @@ epoch, batch index) by :func:`batch_generator`: a batch's augmentation is a pure
 of those three numbers, so training is deterministic and a resumed run sees exactly the
 batches the uninterrupted one would have.
 
-Pitch augmentation (REFERENCE §2) moves the CNN's 96-row window inside the 160-row frame.
+Pitch augmentation (docs/reference.md §2) moves the CNN's 96-row window inside the 160-row frame.
 With a pinhole camera of focal length f (92.5 px), a window whose top row is k rows below
 the central window's sees, at its centre, the ray atan(k / f) *below* the optical axis:
 the view of a camera pitched nose DOWN by atan(k / f). REP-103 counts nose-down pitch as
@@ -14,7 +14,7 @@ positive, so the synthetic pitch is ``+atan(k / f)``: a crop HIGHER in the image
 shows what is above, a nose-UP (negative) pitch. The labels (head pose in the level base
 frame) do not change with the crop; the state a stateful model reads does: real pitch +
 synthetic pitch. The issue bounds the synthetic pitch to +-17 deg, which at f = 92.5 px is
-+-28 rows (``floor(92.5 tan 17 deg)``; REFERENCE's "65 offsets for +-17 deg" assumes a
++-28 rows (``floor(92.5 tan 17 deg)``; docs/reference.md's "65 offsets for +-17 deg" assumes a
 linear 85 deg / 160 rows instead, and the full +-32 rows of slack would be +-19.1 deg here).
 
 A horizontal flip mirrors the world about the camera's x-z plane: y and phi change sign,
@@ -22,7 +22,7 @@ and so does roll (when roll is an input); x, z and pitch do not. Labels and stat
 always copied first, never flipped in place (the released Frontnet code's bug).
 
 Photometric augmentation, each applied to a sample with its own probability (module
-constants in :class:`AugmentConfig`, ranges of REFERENCE §2 where it gives them, the rest
+constants in :class:`AugmentConfig`, ranges of docs/reference.md §2 where it gives them, the rest
 chosen): vignetting (radial, centred on the full frame's optical centre), exposure x0.7-2.0
 with saturation at 255, then gamma 0.4-2.0 (log-uniform, so brightening and darkening are
 equally likely) or dynamic-range compression (black and white levels pulled in), 3x3
@@ -49,16 +49,16 @@ class AugmentConfig:
     """Probabilities and ranges of the augmentations (module docstring)."""
 
     max_pitch_deg: float = 17.0          # the issue's +-17 deg of synthetic pitch
-    flip_p: float = 0.5                  # REFERENCE §2
+    flip_p: float = 0.5                  # docs/reference.md §2
     vignetting_p: float = 0.5            # chosen
     vignetting_max: float = 0.5          # light lost in the corners, at most (chosen)
-    exposure_p: float = 0.5              # REFERENCE §2
-    exposure_range: tuple[float, float] = (0.7, 2.0)   # REFERENCE §2
+    exposure_p: float = 0.5              # docs/reference.md §2
+    exposure_range: tuple[float, float] = (0.7, 2.0)   # docs/reference.md §2
     tone_p: float = 0.5                  # gamma or dynamic range, half each (chosen)
-    gamma_range: tuple[float, float] = (0.4, 2.0)      # REFERENCE §2
+    gamma_range: tuple[float, float] = (0.4, 2.0)      # docs/reference.md §2
     black_level_max: float = 64.0        # dynamic-range compression: black level 0..64,
     white_level_min: float = 192.0       # white level 192..255 (chosen)
-    blur_p: float = 0.5                  # REFERENCE §2
+    blur_p: float = 0.5                  # docs/reference.md §2
     noise_p: float = 0.5                 # chosen
     noise_std_max: float = 8.0           # grey levels (chosen; the sensor's read noise is 2)
 

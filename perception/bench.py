@@ -8,12 +8,12 @@ Rows:
 - inference, ms per frame, batch 1, one torch thread, for each shipped model (``mlp`` is
   what the node flies by default): stock eager torch (float, default settings, under
   ``no_grad``) and the node's runtime (:mod:`perception.runtime`) float and int8, against
-  the GAP8's 20.8 ms (REFERENCE §10). Every repeat times a block of frames of each variant
+  the GAP8's 20.8 ms (docs/reference.md §10). Every repeat times a block of frames of each variant
   in turn, so that a busy machine slows them alike; each call includes the numpy window's
   conversion and the pose's return as Python floats;
 - training, images per second: epochs of a few batch-64 steps of the ``mlp`` model with
   augmentation, by :func:`perception.train.train` itself on a small rendered dataset, two
-  torch threads, against REFERENCE §10's ~270 images/s on 2 cores.
+  torch threads, against docs/reference.md §10's ~270 images/s on 2 cores.
 
 ``speed-up`` is anchor / measured for a time and measured / anchor for a rate: above 1 is
 faster than the anchor. Like ``perception dataset``, this is offline tooling and may import
@@ -40,8 +40,8 @@ from perception.models import IMAGE_SHAPE
 from perception.runtime import load_runtime, resolve_model
 from perception.weights import SHIPPED
 
-GAP8_MS = 20.8               # REFERENCE §10: 48 frames/s
-TRAIN_ANCHOR_IMAGES_S = 270.0    # REFERENCE §10: batch 64 on 2 cores
+GAP8_MS = 20.8               # docs/reference.md §10: 48 frames/s
+TRAIN_ANCHOR_IMAGES_S = 270.0    # docs/reference.md §10: batch 64 on 2 cores
 TRAIN_THREADS = 2
 TRAIN_MODEL = "mlp"
 TRAIN_SAMPLES = 17 * 4       # rendered for the training row: 4 per subject
@@ -171,7 +171,7 @@ def training_row(epochs: int = TRAIN_EPOCHS, batches: int = TRAIN_BATCHES) -> Be
         torch.use_deterministic_algorithms(deterministic)
     return BenchRow(f"training {TRAIN_MODEL}, batch {BATCH_SIZE} with augmentation, "
                     f"{TRAIN_THREADS} threads", float(np.median(rates)), "images/s",
-                    "REFERENCE §10, 2 cores", TRAIN_ANCHOR_IMAGES_S, len(rates))
+                    "docs/reference.md §10, 2 cores", TRAIN_ANCHOR_IMAGES_S, len(rates))
 
 
 def run_bench(repeats: int = REPEATS, *, block: int = BLOCK_FRAMES,

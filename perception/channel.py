@@ -37,7 +37,7 @@ RESET, READY, ERROR, LINK, FRAME, OUTPUT = range(1, 7)
 _HEADER = struct.Struct("<BIq")
 _FRAME_HEADER = struct.Struct("<IHH")
 _WRITE_HEADER = struct.Struct("<qI")
-#: The GAP8's inference time per frame (REFERENCE §1: 20.8 ms, 48 frames/s).
+#: The GAP8's inference time per frame (docs/reference.md §1: 20.8 ms, 48 frames/s).
 GAP8_LATENCY_MS = 20.8
 
 

@@ -72,7 +72,7 @@ def _format_table(rows, state_size: int, r2_z: dict[str, float] | None = None) -
                                                  f"{PAPER_R2_Z[row.name]:.2f}")))
     widths = [max(len(r[i]) for r in table) for i in range(len(header))]
     lines = [(f"Table 1 rebuilt from the modules, state size {state_size}, beside the paper's "
-              f"Table 1 (REFERENCE §1; pitch only)")]
+              f"Table 1 (docs/reference.md §1; pitch only)")]
     lines += ["  ".join(c.ljust(w) if i == 0 else c.rjust(w)
                         for i, (c, w) in enumerate(zip(r, widths))) for r in table]
     base = rows[0].cost

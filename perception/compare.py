@@ -6,7 +6,7 @@ runs, A and B (e.g. stateless and MLP), are paired by training seed; for each ou
 gives the median R² of each family, the median of the paired differences B − A, and the
 two-sided paired Wilcoxon signed-rank test of those differences (``scipy.stats.wilcoxon``,
 exact for the few pairs a CPU affords). With n pairs the smallest possible two-sided p is
-2/2ⁿ, so fewer than 6 pairs can never reach p < 0.05 (REFERENCE §9): the result says so.
+2/2ⁿ, so fewer than 6 pairs can never reach p < 0.05 (docs/reference.md §9): the result says so.
 """
 
 from __future__ import annotations

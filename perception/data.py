@@ -74,10 +74,10 @@ import numpy as np
 
 FORMAT = "statefly-frontnet-dataset"
 FORMAT_VERSION = 1
-FRAME_PX = 160          # HM01B0 binned mode cropped to 160x160 (REFERENCE §3)
-WINDOW_ROWS = 96        # the CNN's 160x96 window (REFERENCE §2)
+FRAME_PX = 160          # HM01B0 binned mode cropped to 160x160 (docs/reference.md §3)
+WINDOW_ROWS = 96        # the CNN's 160x96 window (docs/reference.md §2)
 CENTRAL_OFFSET = (FRAME_PX - WINDOW_ROWS) // 2
-FOCAL_PX = 92.5         # focal length at 160x160 (REFERENCE §3)
+FOCAL_PX = 92.5         # focal length at 160x160 (docs/reference.md §3)
 SHARD_SAMPLES = 4096
 VAL_FRACTION = 0.1
 N_TEST_SUBJECTS = 3     # the issue: 3 identities held out for test

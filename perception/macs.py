@@ -7,9 +7,9 @@ forward pass, so they follow whatever the modules really compute:
 - linear: output elements x in_features.
 
 Bias additions, batch norm, ReLU, pooling and concatenation are not MACs. With this
-convention the baseline is REFERENCE §2's 14,138,880 MACs and the MLP variant's delta the
+convention the baseline is docs/reference.md §2's 14,138,880 MACs and the MLP variant's delta the
 paper's +104 (8 + 64 + 32). The same convention makes the ``fc`` variant's MAC delta
-53,920, not the 53,952 of its parameters (REFERENCE §1 gives 53,952 for both): its 32
+53,920, not the 53,952 of its parameters (docs/reference.md §1 gives 53,952 for both): its 32
 hidden biases are parameters but no multiplications. Both read as the paper's "+54 k".
 
 Memory is the paper's: one byte per parameter (int8). Batch-norm parameters are not
@@ -110,7 +110,7 @@ class PaperFigure:
         return round(measured / self.resolution) * self.resolution == self.value
 
 
-# The only typed-in numbers: the paper's Table 1 (REFERENCE §1), pitch as the one state
+# The only typed-in numbers: the paper's Table 1 (docs/reference.md §1), pitch as the one state
 # input. The baseline row holds absolute values (300.0 k B, 14.00 M MAC), the others deltas.
 PAPER_BASELINE = (PaperFigure(300_000, 100), PaperFigure(14_000_000, 10_000))
 PAPER_DELTAS = {

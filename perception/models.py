@@ -1,4 +1,4 @@
-"""PULP-Frontnet and its four vision-state fusion variants (paper Table 1, REFERENCE §1-2).
+"""PULP-Frontnet and its four vision-state fusion variants (paper Table 1, docs/reference.md §1-2).
 
 Every model maps a grayscale image and, when stateful, a drone-state vector to the
 subject's head pose ``(x, y, z, phi)`` in the drone's base frame (metres, metres, metres,
@@ -83,7 +83,7 @@ class FrontnetBlock(nn.Sequential):
 
 
 class FrontnetBackbone(nn.Sequential):
-    """The convolutional branch of PULP-Frontnet (160x32 configuration, REFERENCE §2).
+    """The convolutional branch of PULP-Frontnet (160x32 configuration, docs/reference.md §2).
 
     N x C x 96 x 160 -> conv 5x5 s2 -> N x 32 x 48 x 80 -> max-pool 2x2 -> N x 32 x 24 x 40
     -> blocks -> N x 32 x 12 x 20 -> N x 64 x 6 x 10 -> N x 128 x 3 x 5 -> flatten -> N x 1920.

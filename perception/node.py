@@ -6,7 +6,7 @@ recent state received before the frame's capture, and sends STATEFLY_SUBJECT_POS
 the link, stamped with the capture time. It never imports ``sitl/`` or ``flight/``.
 
 Timing model of the GAP8 (:class:`Gap8App`): one frame in flight at a time; a frame takes
-``latency_ms`` (20.8 ms by default, REFERENCE §1) plus an optional jitter, the absolute
+``latency_ms`` (20.8 ms by default, docs/reference.md §1) plus an optional jitter, the absolute
 value of a Gaussian of standard deviation ``jitter_ms`` (the GAP8 is never faster than its
 nominal time, only sometimes slower: so the world knows when to read the answer); frames
 that arrive while the previous one is still being computed are dropped and counted. The
@@ -49,7 +49,7 @@ from link.parser import FrameParser
 from perception import channel as ch
 from perception.data import FRAME_PX, WINDOW_ROWS
 
-#: The camera's frame (HM01B0 binned, REFERENCE §3); the CNN's window is its central rows.
+#: The camera's frame (HM01B0 binned, docs/reference.md §3); the CNN's window is its central rows.
 FRAME_SHAPE = (FRAME_PX, FRAME_PX)
 WINDOW_TOP = (FRAME_PX - WINDOW_ROWS) // 2
 HEARTBEAT_PERIOD_NS = 1_000_000_000

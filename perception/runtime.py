@@ -5,7 +5,7 @@ one head pose out, batch 1, on a fixed number of CPU threads.
 frozen (parameters become constants, batch norm is folded into the convolutions):
 
 - float: the model in channels-last layout, so that the convolutions run on oneDNN's
-  NHWC kernels or a GEMM without a layout change per layer (REFERENCE §10: eager 1.65 ms,
+  NHWC kernels or a GEMM without a layout change per layer (docs/reference.md §10: eager 1.65 ms,
   TorchScript-frozen 1.39 ms, channels-last 0.93 ms a frame on one core);
 - int8: the quantised model of :mod:`perception.quantize` (int8 backbone on the ``onednn``
   engine's kernels, state branch and regressor in float).
@@ -244,7 +244,7 @@ def load_runtime(path_or_name: str | os.PathLike, *, int8: bool = False,
     is missing, unreadable or not a StateFly model of that kind.
 
     Sets torch's intra-op thread count for the process to ``threads`` (the node runs one
-    model on one core: more threads contend, REFERENCE §10)."""
+    model on one core: more threads contend, docs/reference.md §10)."""
     if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
         raise ValueError(f"threads must be a positive integer, got {threads!r}")
     path = resolve_model(path_or_name, int8)

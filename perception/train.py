@@ -1,4 +1,4 @@
-"""Training of PULP-Frontnet and its fusion variants (paper / REFERENCE §1 recipe).
+"""Training of PULP-Frontnet and its fusion variants (paper / docs/reference.md §1 recipe).
 
 Recipe: L1 loss with equal weight on x, y, z, phi (plain, as in the paper: the loss of phi
 is not wrapped); Adam, lr 1e-3; ReduceLROnPlateau on the validation L1 (factor sqrt(0.1),

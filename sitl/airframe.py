@@ -2,7 +2,7 @@
 
 ``Airframe`` owns one ``jsbsim.FGFDMExec`` loaded with ``sitl/data/crazyflie``. Inputs are
 the four motor PWMs; outputs are ground truth in ``world`` (z up) and ``body`` (FLU), SI
-units (DESIGN.md "Frames and units"). All JSBSim units and frames go through
+units (docs/design.md "Frames and units"). All JSBSim units and frames go through
 ``sitl.units``.
 
 Forces and moments on the body:
@@ -53,7 +53,7 @@ _JSBSIM_SEED = 0
 class AirframeParams:
     """Physical description of the vehicle (SI units, ``body`` frame, from the CG)."""
 
-    # Chosen, REFERENCE §4: 27 g bare (firmware default CF_MASS) + AI-deck (~4.4 g) + Flow
+    # Chosen, docs/reference.md §4: 27 g bare (firmware default CF_MASS) + AI-deck (~4.4 g) + Flow
     # deck (~1.6 g; our estimator uses flow and ToF) ≈ 0.033 kg (Bitcraze product pages).
     # Inertia: Förster 2015, about the CG; off-diagonals (~1e-6) neglected.
     mass_kg: float = 0.033
@@ -73,7 +73,7 @@ class AirframeParams:
     # Feet: one under each motor, this far below the CG (chosen: the CG is near the PCB,
     # about half of the 29 mm height above the floor).
     foot_depth_m: float = 0.015
-    # Per foot, a spring-damper that only pushes. REFERENCE §7: 20 N/m / 0.5 N·s/m was
+    # Per foot, a spring-damper that only pushes. docs/reference.md §7: 20 N/m / 0.5 N·s/m was
     # stable, the F450's gains launch a 30 g model; rule dt < 2m/c and dt·sqrt(k/m) < 1.
     # Chosen: 40 N/m and 0.9 N·s/m while compressing (four feet, 33 g: 2 mm static sag,
     # 11 Hz, damping ratio 0.78; dt·sqrt(k/m) = 0.07), and 4 N·s/m while extending, so

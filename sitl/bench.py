@@ -20,7 +20,7 @@ machine noise hits every case alike, and the median is reported:
 Targets: the world without perception ≥ 50x real time on one core (issue 3); the flight
 loop with the CNN in the loop ≥ 20x (issue 6), which leaves the world and flight stack
 alone a budget of ≥ 35x (the camera, its log and the CNN's process take the rest).
-Anchors from REFERENCE §10: PX4 lockstep SITL 6–10x, gym-pybullet-drones ~16x (both
+Anchors from docs/reference.md §10: PX4 lockstep SITL 6–10x, gym-pybullet-drones ~16x (both
 without a camera).
 """
 
@@ -42,7 +42,7 @@ FOLLOW_TARGET_RTF = 20.0
 #: What the world and flight stack may cost so that the follow flight with the CNN stays
 #: at FOLLOW_TARGET_RTF (camera rendering, image logging and the CNN's process beside).
 FOLLOW_BUDGET_RTF = 35.0
-ANCHORS = "PX4 lockstep SITL 6-10x, gym-pybullet-drones ~16x (REFERENCE §10)"
+ANCHORS = "PX4 lockstep SITL 6-10x, gym-pybullet-drones ~16x (docs/reference.md §10)"
 FOLLOW_CASE = "world + flight stack (follow, oracle GAP8)"
 
 

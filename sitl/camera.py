@@ -1,8 +1,8 @@
-"""The AI-deck camera (Himax HM01B0, REFERENCE §3): where it sits on the drone, the pinhole
+"""The AI-deck camera (Himax HM01B0, docs/reference.md §3): where it sits on the drone, the pinhole
 that maps world points to pixels, and the sensor that turns the renderer's linear image
 into the 8-bit frame the GAP8 reads, plus the CNN's 160×96 window.
 
-Frames (DESIGN.md): ``world`` z up; ``body`` x forward, y left, z up; the camera's optical
+Frames (docs/design.md): ``world`` z up; ``body`` x forward, y left, z up; the camera's optical
 frame has z along the optical axis, x to the image right, y to the image bottom. Pixel
 coordinates (u, v) follow OpenCV: u to the right, v down, integers at pixel centres, so the
 centre of a 160-pixel row is u = 79.5. Metres, radians inside; the config takes degrees
@@ -22,13 +22,13 @@ import numpy as np
 from sitl.rotation import quat_to_matrix
 from sitl.truth import Quat, Vec3
 
-# Calibration of the AI-deck's HM01B0 at full resolution (REFERENCE §3): fx 185.55,
+# Calibration of the AI-deck's HM01B0 at full resolution (docs/reference.md §3): fx 185.55,
 # fy 185.06, cx 160.15, cy 154.69 px. The 2× binned mode halves focal lengths: 92.8 and
-# 92.5 px; REFERENCE rounds to 92.5 px, which gives 2·atan(80/92.5) = 81.7° across 160 px
+# 92.5 px; docs/reference.md rounds to 92.5 px, which gives 2·atan(80/92.5) = 81.7° across 160 px
 # (the ≈ 82° horizontal FOV). One focal length for both axes: square pixels.
 FOCAL_PX = 92.5
-FRAME_PX = 160          # binned 162×162 cropped to 160×160 (REFERENCE §3)
-WINDOW_ROWS = 96        # the CNN's input window, 160 wide × 96 high (REFERENCE §3)
+FRAME_PX = 160          # binned 162×162 cropped to 160×160 (docs/reference.md §3)
+WINDOW_ROWS = 96        # the CNN's input window, 160 wide × 96 high (docs/reference.md §3)
 
 # Rotation taking optical-frame vectors into body with a level mount: optical z (forward)
 # is body x, optical x (right) is body −y, optical y (down) is body −z. Columns are the
@@ -54,7 +54,7 @@ class CameraConfig:
     window_offset_rows: int | None = None   # first row of the window; None = central
     mount_position_m: Vec3 = (0.03, 0.0, 0.01)  # optical centre in body (m): on the deck's nose
     # Pitch of the optical axis above body x (deg, positive looks up). Real units show a few
-    # degrees of mounting offset; 0 nominal (REFERENCE §3).
+    # degrees of mounting offset; 0 nominal (docs/reference.md §3).
     mount_tilt_deg: float = 0.0
     exposure: float = 1.0           # scales the scene radiance before the sensor (relative)
     gain: float = 1.0               # analogue gain: scales signal and read noise alike

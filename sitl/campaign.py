@@ -1,6 +1,6 @@
 """``sitl campaign``: the paper's in-field experiment, flown as many SITL flights.
 
-The grid (REFERENCE §1): scenarios × models × subjects × flights, by default stand, kneel ×
+The grid (docs/reference.md §1): scenarios × models × subjects × flights, by default stand, kneel ×
 stateful, stateless × subjects 1, 2, 3 × 5 flights = 60 flights of the built-in ``stand``
 and ``kneel`` scenarios (20 s each: take-off, hover, ~16 s of following). ``oracle`` as a
 model flies the truth-fed GAP8 instead of a CNN (a baseline, and what runs without torch).

@@ -15,7 +15,7 @@ Measured side by side in one run, over ``repeats``:
   simulated second, so at most 50 ms of CPU in the world (one process, one thread) and
   100 ms in the two processes together (2 cores).
 
-Anchors: the issue's targets (≥ 20× for the loop, ≤ 5 s for the command) and REFERENCE
+Anchors: the issue's targets (≥ 20× for the loop, ≤ 5 s for the command) and docs/reference.md
 §10 (PX4 lockstep SITL 6-10×, gym-pybullet-drones ~16×, both without a camera).
 """
 
@@ -39,7 +39,7 @@ from sitl.world import World
 SHORT_S, LONG_S = 6.0, 15.0
 LOOP_TARGET_X = 20.0
 COMMAND_TARGET_S = 5.0
-ANCHORS = "PX4 lockstep SITL 6-10x, gym-pybullet-drones ~16x, no camera (REFERENCE §10)"
+ANCHORS = "PX4 lockstep SITL 6-10x, gym-pybullet-drones ~16x, no camera (docs/reference.md §10)"
 
 
 def _kneel_world(duration_s: float, node: NodeProcess | None, log_path: Path) -> World:

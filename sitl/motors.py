@@ -1,6 +1,6 @@
 """The four brushed motors of a Crazyflie 2.1 with stock propellers: PWM in, thrust out.
 
-Numbering and layout follow the firmware (REFERENCE.md §4): M1 front-right, M2 back-right,
+Numbering and layout follow the firmware (docs/reference.md §4): M1 front-right, M2 back-right,
 M3 back-left, M4 front-left, in ``body`` (x forward, y left, z up).
 
 Spin directions. Seen from above, M1 and M3 turn counter-clockwise, M2 and M4 clockwise
@@ -33,7 +33,7 @@ SPIN_CCW: tuple[int, int, int, int] = (1, -1, 1, -1)
 class MotorParams:
     """One motor + propeller. Thrust F(p) = a·p² + b·p + c newtons, p the PWM 0..65535."""
 
-    thrust_a: float = 2.130295e-11   # N per PWM²  (Förster 2015, via REFERENCE §4)
+    thrust_a: float = 2.130295e-11   # N per PWM²  (Förster 2015, via docs/reference.md §4)
     thrust_b: float = 1.032633e-6    # N per PWM
     thrust_c: float = 5.48456e-4     # N
     tau_up_s: float = 0.0125         # thrust time constant, rising (CrazyS)

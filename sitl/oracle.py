@@ -17,7 +17,7 @@ from link.endpoint import Endpoint
 from sitl.rotation import quat_to_matrix
 from sitl.truth import DroneTruth, Vec3
 
-#: The GAP8's inference time (REFERENCE §1: 48 frames/s).
+#: The GAP8's inference time (docs/reference.md §1: 48 frames/s).
 INFERENCE_NS = 20_800_000
 
 

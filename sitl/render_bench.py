@@ -1,5 +1,5 @@
 """Renderer speed on one core: median ms per 160×160 frame for typical follow views, next
-to the 1 ms target and the GAP8's 20.8 ms per frame (REFERENCE §10: 48 frames/s); also
+to the 1 ms target and the GAP8's 20.8 ms per frame (docs/reference.md §10: 48 frames/s); also
 while the subject kneels (a new body every frame, so nothing of it is cached) and for the
 sensor (`CameraModel.capture`) on the rendered frames.
 
@@ -33,7 +33,7 @@ from sitl.scene import Scene
 from sitl.subject import SubjectPose, body, builtin_subject
 
 TARGET_MS = 1.0
-GAP8_MS = 20.8          # one frame at the GAP8's 48 frames/s (REFERENCE §10)
+GAP8_MS = 20.8          # one frame at the GAP8's 48 frames/s (docs/reference.md §10)
 SUBJECT_XY = (6.0, 0.0)  # the subject's start in the default room (sitl.room)
 DEFAULT_ROOM = Room()
 

@@ -1,7 +1,7 @@
 """The room the flight happens in: a floor, four walls and a ceiling, each an axis-aligned
 rectangle with an appearance the camera renderer draws and can randomise.
 
-Frame (DESIGN.md): ``world``, z up, origin on the floor below the drone's take-off point,
+Frame (docs/design.md): ``world``, z up, origin on the floor below the drone's take-off point,
 x along the drone's initial heading. The default room is 10 × 8 × 3 m with 2 m behind the
 take-off point, so the subject's start at (6, 0), about 6 m ahead as in the paper's in-field
 tests, stands 2 m in front of the far wall. Metres throughout; grey levels are reflectances

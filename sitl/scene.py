@@ -4,7 +4,7 @@ topic (`scene_update`).
 
 `scene_at` evaluates the behaviour at a time relative to the anchor (CNN output enabled,
 t = 0), poses the subject's body and bundles it with the room. Everything is in ``world``
-(DESIGN.md: z up, origin on the floor below the take-off point), metres and radians.
+(docs/design.md: z up, origin on the floor below the take-off point), metres and radians.
 A renderer needs nothing else: room rectangles with their looks (`Room.surfaces`), and
 the body as ellipsoids, boxes and tapered capsules with world poses and colours, which is
 enough for perspective and occlusion from any viewpoint.

@@ -390,7 +390,7 @@ SCHEMAS: dict[str, JsonSchema] = {
                    POSE_PREDICTION, POSE_TRUTH, LINK_STATS, LINK_BYTES, DRONE_STATE)
 }
 
-#: Topic → schema name: the contract of DESIGN.md ("Topic names"), documented in
+#: Topic → schema name: the contract of docs/design.md ("Topic names"), documented in
 #: docs/topics.md. Add topics; never rename one.
 TOPICS: dict[str, str] = {
     "/tf": "foxglove.FrameTransform",

@@ -3,7 +3,7 @@ hold themselves (`SubjectPose`), and an articulated body of simple primitives po
 forward kinematics (`body`), whose head centre is the ground truth the CNN is scored on
 (`head_pose`).
 
-Frames (DESIGN.md): ``world`` is right-handed, z up, origin on the floor below the drone's
+Frames (docs/design.md): ``world`` is right-handed, z up, origin on the floor below the drone's
 take-off point. The subject's own frame has its origin on the floor straight below the
 pelvis centre, x along the facing direction, y to the subject's left, z up; a `SubjectPose`
 places it in ``world`` by a floor position and a yaw. The torso stays upright in every

@@ -1,7 +1,7 @@
 """Ground truth of the drone: what the mocap would see. Read by sensors and the logger,
 never by ``flight/``.
 
-Frames (DESIGN.md): ``world`` is right-handed, z up, x along the drone's initial heading,
+Frames (docs/design.md): ``world`` is right-handed, z up, x along the drone's initial heading,
 origin on the floor below the take-off point; ``body`` is x forward, y left, z up.
 Vectors are plain float tuples: the 1 kHz loop does scalar arithmetic on them, which in
 Python is several times faster than on 3-element numpy arrays.

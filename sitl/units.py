@@ -3,7 +3,7 @@
 JSBSim works in feet, pounds-force, slugs and inches, with body axes x forward, y right,
 z down (FRD), a local frame x north, y east, z down (NED) and a structural frame x aft,
 y right, z up. StateFly works in SI units with ``world`` z up and ``body`` x forward,
-y left, z up (FLU), see DESIGN.md "Frames and units". Nothing outside ``sitl/`` sees
+y left, z up (FLU), see docs/design.md "Frames and units". Nothing outside ``sitl/`` sees
 JSBSim units; inside ``sitl/`` only this module converts.
 
 ``world`` is tied to NED by x = north, y = west, z = up, so that the world is NED turned

@@ -65,7 +65,7 @@ from sitl.truth import DroneTruth, Vec3
 
 #: Generator streams spawned from the run seed, in this order (append only).
 RNG_STREAMS = ("imu", "flow", "range", "wire", "perception")
-#: The AI-deck camera sits on the front of the drone, looking forward (REFERENCE §3).
+#: The AI-deck camera sits on the front of the drone, looking forward (docs/reference.md §3).
 CAMERA_OFFSET_M: Vec3 = DEFAULT_CAMERA.mount_position_m
 #: Tilt beyond this (from upright) is a crash: the firmware's supervisor cuts at 60°.
 CRASH_TILT_RAD = math.radians(60.0)
@@ -75,7 +75,7 @@ CRASH_TILT_RAD = math.radians(60.0)
 DRONE_RADIUS_M = 0.08
 PERSON_RADIUS_M = 0.2
 HEAD_TOP_M = 0.12
-#: The paper's follow distance: 1.3 m in front of the subject (REFERENCE §5), as the
+#: The paper's follow distance: 1.3 m in front of the subject (docs/reference.md §5), as the
 #: flight stack flies it; written to the log's metadata for the analysis tools.
 FOLLOW_DISTANCE_M = FollowConfig().distance_m
 IDENTITY_Q = (1.0, 0.0, 0.0, 0.0)

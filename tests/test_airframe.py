@@ -1,6 +1,6 @@
 """Physics sanity of the JSBSim Crazyflie against answers known without the simulator.
 
-Conventions under test (DESIGN.md "Frames and units", REFERENCE.md §4):
+Conventions under test (docs/design.md "Frames and units", docs/reference.md §4):
 - ``world`` z up, ``body`` x forward / y left / z up, ZYX Euler with REP-103 signs
   (positive roll = right side down, positive pitch = nose down, positive yaw =
   counter-clockwise seen from above);

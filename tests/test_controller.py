@@ -1,6 +1,6 @@
 """The cascaded PID controller, the PID loop and the legacy mixer.
 
-Unit tests check hand-computed answers (firmware formulas, REFERENCE §4/§5); the
+Unit tests check hand-computed answers (firmware formulas, docs/reference.md §4/§5); the
 closed-loop tests fly the SITL airframe with the controller fed the ground truth (no
 estimator), which is where the signs are proven:
 a positive REP-103 pitch (nose down) must carry the drone forward, a positive roll (right

@@ -31,7 +31,7 @@ from tools.logreader import read_messages
 REPO = Path(__file__).resolve().parents[1]
 MS = 1_000_000
 Q0 = (1.0, 0.0, 0.0, 0.0)
-#: REFERENCE §9: t(0.95, 14), the 90 % interval's quantile for 15 flights (4 digits).
+#: docs/reference.md §9: t(0.95, 14), the 90 % interval's quantile for 15 flights (4 digits).
 T_095_14 = 1.7613
 Pose = tuple[float, float, float, float]
 

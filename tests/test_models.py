@@ -1,7 +1,7 @@
 """PULP-Frontnet and its fusion variants: shapes, the exact counts of Table 1, the hook
 MAC counter against hand arithmetic, use of the state, and ``perception table``.
 
-Expected counts are worked out from the layer shapes in REFERENCE §2 (not read off the code):
+Expected counts are worked out from the layer shapes in docs/reference.md §2 (not read off the code):
 - convs (no bias): 5*5*1*32 + 9*(32*32 + 32*32 + 32*64 + 64*64 + 64*128 + 128*128) = 295,712;
   FC 1920*4 + 4 = 7,684; total 303,396; BN adds 2 * (32 + 2*32 + 2*64 + 2*128) = 960.
 - MACs: 48*80*32*25 + 12*20*32*(32*9 + 32*9) + 6*10*64*(32*9 + 64*9)

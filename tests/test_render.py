@@ -58,7 +58,7 @@ def _sphere(name, centre, r, rgb) -> Ellipsoid:
 # ---- pinhole geometry -------------------------------------------------------------------
 
 def test_default_focal_length_is_the_binned_calibration_and_gives_82_degrees():
-    # REFERENCE §3: fy 185.06 px at full resolution, halved by binning; ≈ 82° across 160 px.
+    # docs/reference.md §3: fy 185.06 px at full resolution, halved by binning; ≈ 82° across 160 px.
     assert CFG.focal_px == pytest.approx(185.06 / 2, abs=0.05)
     fov_deg = math.degrees(2 * math.atan(CFG.width_px / 2 / CFG.focal_px))
     assert fov_deg == pytest.approx(82, abs=0.5)

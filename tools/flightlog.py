@@ -11,7 +11,7 @@ resolved scenario: its ``name``, ``subject.behaviour``, ``mission.cnn_enable_s``
 
 **MAE** (:func:`flight_mae`). Each ``/perception/prediction`` is matched with the
 ``/perception/truth`` record of the same ``capture_time_ns`` (exactly: both come from the
-same camera frame, and REFERENCE §9 says to align by capture, never by arrival). A
+same camera frame, and docs/reference.md §9 says to align by capture, never by arrival). A
 prediction with ``valid`` false or a null output is *invalid*; a valid one without a truth
 record is *unmatched*; both are counted and left out. Errors are prediction − truth, x y z
 in m, phi in rad wrapped to (−π, π]. A group's MAE is pooled: the mean over every matched
@@ -32,7 +32,7 @@ drone state (so it measures how well the drone tracked what it believed, not the
 Drone and target are resampled linearly on a 10 Hz grid (no value across gaps > 0.1 s);
 horizontal distance = |(drone − target)_xy|, vertical delta = drone z − target z. Per model
 and scenario: mean over flights and the 90 % t-interval of the mean,
-mean ± t(0.95, n−1)·s/√n (REFERENCE §9), where at least two flights have data. Where some
+mean ± t(0.95, n−1)·s/√n (docs/reference.md §9), where at least two flights have data. Where some
 flights have no data (they ended earlier), the mean is over those that do (``Band.n``).
 
 **The comparison** (:func:`compare`). Baseline (stateless) and new (stateful) flights are

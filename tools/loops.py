@@ -10,7 +10,7 @@ Model (SI, rad; "raw" = the mixer's int16 / 0..65535 units of ``flight.messages.
 
 * Motor gain k = dF/dPWM = 2·a·p + b (N per PWM) of the ``sitl.motors`` thrust curve at
   the hover PWM p of the configured mass (each motor carries m·g/4).
-* Mixer → torque (legacy mixer, REFERENCE §4, motors at (±d, ±d), d = arm/√2): a roll
+* Mixer → torque (legacy mixer, docs/reference.md §4, motors at (±d, ±d), d = arm/√2): a roll
   command R moves M1, M2 by −R/2 and M3, M4 by +R/2, so Δτx = Σ yᵢ·ΔFᵢ = 2·d·k·R;
   pitch likewise gives |Δτy| = 2·d·k per raw unit (the firmware's nose-up-positive pitch
   makes the sign negative in ``body``); yaw: every motor moves ±Y with torque/thrust
@@ -29,9 +29,9 @@ Model (SI, rad; "raw" = the mixer's int16 / 0..65535 units of ``flight.messages.
   hands its 100 Hz tilt command to the attitude loop; 5 ms alone on z, whose thrust
   command changes only at 100 Hz. The attitude loop runs in the same 500 Hz tick as the
   rate loop and the position loop in the same 100 Hz tick as velocity: no extra hold.
-* Gyro: the firmware's 80 Hz 2nd-order Butterworth low-pass (REFERENCE §5) in the
+* Gyro: the firmware's 80 Hz 2nd-order Butterworth low-pass (docs/reference.md §5) in the
   rate loops' feedback path.
-* PID: kp + ki/s + kd·D(s), derivative on the measurement (REFERENCE §5), so a setpoint
+* PID: kp + ki/s + kd·D(s), derivative on the measurement (docs/reference.md §5), so a setpoint
   step passes only kp + ki/s; the loop transfer function is the same either way.
   D(s) = s/(1 + s·dt/2)·F(s): the firmware's backward difference at the loop's dt has
   the phase lag ω·dt/2 of that first-order term, and F is the optional Butterworth
@@ -57,7 +57,7 @@ from sitl.airframe import AirframeParams
 from sitl.motors import Motors
 
 G0 = units.G0_M_S2          # m/s², standard gravity, as the SITL world uses
-GYRO_LPF_HZ = 80.0          # REFERENCE §5: BMI088 gyro software low-pass, 2nd order
+GYRO_LPF_HZ = 80.0          # docs/reference.md §5: BMI088 gyro software low-pass, 2nd order
 # Frequency grid for the margins (rad/s): 1e-3 lies well below every integral corner
 # (the slowest, velocity x/y ki/kp = 0.04 rad/s) and 1e5 above every Padé pole.
 _W = np.logspace(-3.0, 5.0, 4001)

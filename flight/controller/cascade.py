@@ -1,6 +1,6 @@
 """The Crazyflie's cascaded PID controller (``controller_pid.c``), in SI units and REP-103.
 
-Loops and rates (REFERENCE §5, ``flight.controller.gains``):
+Loops and rates (docs/reference.md §5, ``flight.controller.gains``):
 
 1. position (100 Hz, world): position error (m) → world velocity setpoint (m/s), clamped
    to ±1.1 m/s per axis; a velocity given with the position is added as feed-forward

@@ -1,6 +1,6 @@
 """The firmware's default PID gains, converted once to SI units and radians.
 
-The Crazyflie firmware (``pid.h`` / ``position_controller_pid.c``, REFERENCE §5) states its
+The Crazyflie firmware (``pid.h`` / ``position_controller_pid.c``, docs/reference.md §5) states its
 gains in degrees and raw thrust units. Here every loop takes SI/radian inputs:
 
 * rate loops: error in rad/s → output in the mixer's raw units (``flight.messages.Control``):
@@ -44,7 +44,7 @@ def _attitude(kp: float, ki: float, kd: float, i_limit_deg: float) -> PidGains:
 
 @dataclass(frozen=True)
 class ControllerGains:
-    """Firmware defaults (REFERENCE §5), SI. Rates: attitude and rate loops 500 Hz,
+    """Firmware defaults (docs/reference.md §5), SI. Rates: attitude and rate loops 500 Hz,
     position and velocity loops 100 Hz."""
 
     roll_rate: PidGains = field(default_factory=lambda: _rate(250.0, 500.0, 2.5, 33.3))
@@ -63,7 +63,7 @@ class ControllerGains:
     thrust_base: float = 36000.0
     thrust_min: float = 20000.0
     #: Rate loops' derivative low-pass (Hz; 0 = off). Off, as in the CF2 firmware
-    #: (ATTITUDE_RATE_LPF_ENABLE false; 30 Hz when enabled). REFERENCE §5's 20 Hz D filter
+    #: (ATTITUDE_RATE_LPF_ENABLE false; 30 Hz when enabled). docs/reference.md §5's 20 Hz D filter
     #: belongs to the position/velocity loops, whose kd is 0. ``tools.loops`` shows why it
     #: matters: a 20 Hz 2nd-order filter costs ~50° at the ~110 rad/s rate crossover and
     #: leaves the roll/pitch rate loops with negative margins.

@@ -1,7 +1,7 @@
 """The interface every state estimator of the STM32 app offers, and the factory that picks
 one by name (the firmware's ``estimator.c`` switch between ``kalman`` and ``complementary``).
 
-Call pattern of the stabilizer (rates are the firmware's, DESIGN.md "Rates"):
+Call pattern of the stabilizer (rates are the firmware's, docs/design.md "Rates"):
 
 - :meth:`Estimator.imu` at 1 kHz with every raw IMU sample (bias calibration and low-pass
   happen inside, ``flight.estimator.lowpass``);

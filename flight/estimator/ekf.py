@@ -8,7 +8,7 @@ attitude error (rad). The attitude itself is a quaternion kept outside the state
 every measurement update the error is folded into it and reset to zero, and the covariance
 is rotated to the new attitude (the paper's covariance correction, :meth:`_fold_attitude`).
 
-Frames and units (DESIGN.md): ``world`` z up, ``body`` x forward, y left, z up; quaternion
+Frames and units (docs/design.md): ``world`` z up, ``body`` x forward, y left, z up; quaternion
 (w, x, y, z) rotates body vectors into world; gyro rad/s, accelerometer m/s² of specific
 force.
 

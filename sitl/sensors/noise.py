@@ -4,7 +4,7 @@ A numpy call costs ~1 µs before it draws anything, more than the sample's own a
 so the draws are taken in blocks and handed out one by one. numpy's ``Generator`` fills an
 array draw by draw, so the values and their order are exactly those of drawing them one
 at a time: a sensor's readings do not depend on the block size. Drawing ahead is only
-invisible because each sensor owns its generator (DESIGN.md, Randomness).
+invisible because each sensor owns its generator (docs/design.md, Randomness).
 """
 
 from __future__ import annotations
