@@ -48,10 +48,12 @@ def test_unknown_shipped_name_is_a_clear_error():
         shipped_dir("big")
 
 
-#: Chunks of the shipped models' dataset regenerated for the R² check (8 x 64 samples, of
-#: which the held-out test subjects' ~90 are scored), and how far R² on ~90 samples may
-#: stray from the manifest's on all 4,233 (sampling spread: measured 0.00-0.07).
-R2_CHECK_CHUNKS = 8
+#: Chunks of the shipped models' dataset regenerated for the R² check (32 x 64 samples, of
+#: which the held-out test subjects' ~360 are scored), and how far R² on them may stray
+#: from the manifest's on all 7,058 (sampling spread on the first 360 test samples of
+#: statefly-render-3: 0.00-0.03; on 90 it reached 0.13, the envelope-weighted data having
+#: less spread in y).
+R2_CHECK_CHUNKS = 32
 R2_TOLERANCE = 0.1
 
 
