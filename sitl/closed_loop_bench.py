@@ -109,11 +109,19 @@ def time_breakdown(node: NodeProcess, log_dir: Path, duration_s: float = LONG_S)
 
 
 def command_wall(log_dir: Path) -> float:
+    """Wall seconds of the whole ``sitl run --subject kneel`` command. A command that fails
+    is an error, not a fast run (it once failed on the second repeat, its log already
+    there, and the bench reported the time of the error message)."""
     start = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "sitl.cli", "run", "--subject", "kneel", "--json",
-                    "--out", str(log_dir / "command.mcap")],
-                   stdout=subprocess.DEVNULL)
-    return time.perf_counter() - start
+    result = subprocess.run([sys.executable, "-m", "sitl.cli", "run", "--subject", "kneel",
+                             "--json", "--force", "--out", str(log_dir / "command.mcap")],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    wall = time.perf_counter() - start
+    if result.returncode not in (0, 1):   # 1: the flight crashed, still a whole command
+        last = (result.stderr.strip().splitlines() or ["no output"])[-1]
+        raise RuntimeError(f"sitl run --subject kneel failed (exit {result.returncode}): "
+                           f"{last}")
+    return wall
 
 
 def run_closed_loop_bench(repeats: int = 3) -> dict:

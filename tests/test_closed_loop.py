@@ -146,3 +146,13 @@ def test_a_flight_that_crashes_early_still_runs_to_its_end(tmp_path, node):
     assert crash and crash[0] < 6.5e9
     # The node answered to the end: frames processed well past the crash.
     assert summary.frames > 0.9 * 56 * 47.6
+
+
+def test_the_whole_command_bench_times_real_flights_every_repeat(tmp_path):
+    # The second repeat finds the first one's log: it must still fly (it once failed on
+    # "--out exists" and the bench timed the error message).
+    from sitl.closed_loop_bench import command_wall
+
+    walls = [command_wall(tmp_path) for _ in range(2)]
+    assert open_log(tmp_path / "command.mcap").summary().message_count > 10_000
+    assert min(walls) > 1.0   # a 15-s flight with the CNN node: never an instant error
