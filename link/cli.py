@@ -210,7 +210,7 @@ def cmd_sniff(args: argparse.Namespace) -> int:
 # -- bench / keygen -----------------------------------------------------------------------
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from link.bench import format_table, run_bench
+    from bench.link import format_table, run_bench
 
     result = run_bench(frames=args.frames, repeats=args.repeats, seed=args.seed)
     if args.json:

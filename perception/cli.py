@@ -36,7 +36,7 @@ without importing torch; tests/test_training.py checks that the two agree (as it
 the ``train`` defaults below and ``perception.train``'s)."""
 TRAIN_EPOCHS, TRAIN_EPOCH_SAMPLES, TRAIN_MAX_MINUTES = 100, 8192, 30.0
 QUANTIZE_CALIBRATION, BENCH_REPEATS = 1024, 20
-"""``perception.quantize.CALIBRATION_SAMPLES`` and ``perception.bench.REPEATS``, written out
+"""``perception.quantize.CALIBRATION_SAMPLES`` and ``bench.perception.REPEATS``, written out
 for the same reason (tests/test_quantize.py and tests/test_perception_bench.py check them)."""
 
 
@@ -194,7 +194,6 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
     from perception.data import open_dataset
     from perception.evaluate import evaluate, load_model
-
     from perception.runtime import resolve_model
 
     torch.set_num_threads(args.threads)
@@ -287,7 +286,7 @@ def cmd_quantize(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
-    from perception.bench import format_table, run_bench
+    from bench.perception import format_table, run_bench
 
     result = run_bench(args.repeats, progress=not args.quiet)
     print(json.dumps(result) if args.json else format_table(result))
@@ -454,7 +453,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "training images/s, each beside its anchor (the 1 ms target,"
                                    " the GAP8's 20.8 ms, ~270 images/s on 2 cores), measured "
                                    "side by side in one run; medians over repeats "
-                                   "(perception.bench).")
+                                   "(bench.perception).")
     p.add_argument("--json", action="store_true",
                    help='print {"rows": [{name, value, unit, anchor, anchor_value, speedup, '
                         'vs_eager, repeats}, ...], "repeats": N, "machine": {...}}')

@@ -48,13 +48,13 @@ from pathlib import Path
 import numpy as np
 
 from perception.data import DatasetWriter, wrap_angle
-from sitl.camera import DEFAULT_CAMERA, CameraConfig, CameraModel, camera_pose
-from sitl.oracle import base_pose
-from sitl.render import render
-from sitl.room import Room
 from sitl.rotation import quat_from_euler
-from sitl.scene import Scene
-from sitl.subject import SubjectPose, SubjectSpec, body, head_pose
+from sitl.scene.camera import DEFAULT_CAMERA, CameraConfig, CameraModel, camera_pose
+from sitl.scene.render import render
+from sitl.scene.room import Room
+from sitl.scene.snapshot import Scene
+from sitl.scene.subject import SubjectPose, SubjectSpec, body, head_pose
+from sitl.scene.target import base_pose
 from sitl.truth import DroneTruth
 
 # 2: the subject's face and shirt front differ from the back, forearms forward; the

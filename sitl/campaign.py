@@ -65,7 +65,7 @@ from sitl.children import watch_parent
 from sitl.config import ConfigError
 from sitl.gap8 import NAMED_MODELS, ORACLE, NodeFailed, NodeProcess, model_label
 from sitl.scenario import Scenario, load_scenario
-from sitl.subject import BUILTIN_SUBJECT_IDS
+from sitl.scene.subject import BUILTIN_SUBJECT_IDS
 
 #: The campaign's scenarios and their digit in the seed (append only: seeds must not move).
 SCENARIO_CODES = {"stand": 1, "kneel": 2}
@@ -223,7 +223,9 @@ class FlightRunner:
 
     def fly(self, spec: FlightSpec) -> FlightResult:
         """Fly ``spec``; any error is the flight's result, never raised."""
-        from sitl.world import World   # the flight stack: workers load it, the driver never
+        from sitl.world import (
+            World,  # the flight stack: workers load it, the driver never
+        )
 
         settings = self.settings
         log_path = Path(settings.out_dir) / spec.log_name

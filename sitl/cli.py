@@ -200,8 +200,14 @@ def _comma_list(option: str, text: str, kind: type = str) -> tuple:
 
 
 def cmd_campaign(args: argparse.Namespace) -> int:
-    from sitl.campaign import (NAMED_MODELS, CampaignGrid, CampaignInterrupted,
-                               CampaignOptions, format_report, run_campaign)
+    from sitl.campaign import (
+        NAMED_MODELS,
+        CampaignGrid,
+        CampaignInterrupted,
+        CampaignOptions,
+        format_report,
+        run_campaign,
+    )
 
     models = tuple(m if m in NAMED_MODELS else str(Path(m).resolve())
                    for m in _comma_list("--models", args.models))
@@ -233,12 +239,12 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
 
 def cmd_bench(args: argparse.Namespace) -> int:
     if args.closed_loop:
-        from sitl.closed_loop_bench import format_closed_loop, run_closed_loop_bench
+        from bench.closed_loop import format_closed_loop, run_closed_loop_bench
 
         result = run_closed_loop_bench(repeats=args.repeats)
         print(json.dumps(result) if args.json else format_closed_loop(result))
         return 0
-    from sitl.bench import format_table, run_bench
+    from bench.world import format_table, run_bench
 
     result = run_bench(duration_s=args.duration, repeats=args.repeats)
     print(json.dumps(result) if args.json else format_table(result))

@@ -14,24 +14,11 @@ import math
 
 from link.dialect import statefly as mavlink
 from link.endpoint import Endpoint
-from sitl.rotation import quat_to_matrix
+from sitl.scene.target import base_pose
 from sitl.truth import DroneTruth, Vec3
 
 #: The GAP8's inference time (docs/reference.md §1: 48 frames/s).
 INFERENCE_NS = 20_800_000
-
-
-def base_pose(truth: DroneTruth, camera_offset: Vec3, head: Vec3, head_yaw: float
-              ) -> tuple[float, float, float, float]:
-    """The head (x, y, z, phi) in ``base``: origin at the camera, the drone's yaw, level;
-    phi = 0 when the subject faces the drone."""
-    r = quat_to_matrix(truth.quaternion)
-    cam = tuple(p + row[0] * camera_offset[0] + row[1] * camera_offset[1] + row[2] * camera_offset[2]
-                for p, row in zip(truth.position, r))
-    yaw = truth.euler[2]
-    c, s = math.cos(yaw), math.sin(yaw)
-    dx, dy, dz = head[0] - cam[0], head[1] - cam[1], head[2] - cam[2]
-    return (c * dx + s * dy, -s * dx + c * dy, dz, math.remainder(head_yaw - yaw - math.pi, math.tau))
 
 
 class OracleGap8:

@@ -44,22 +44,23 @@ from flight.follow import FollowConfig
 from link.endpoint import Endpoint
 from link.ids import GAP8_COMPONENT, SYSTEM_ID
 from link.wire import SimWire
+from perception.channel import NodeConfig
 from sitl import schemas
 from sitl.airframe import Airframe, AirframeParams
-from perception.channel import NodeConfig
-from sitl.camera import DEFAULT_CAMERA, CameraModel, camera_pose, window
 from sitl.clock import LockstepClock, period_ns
 from sitl.flightlog import FlightLogWriter
 from sitl.gap8 import Gap8Bridge, NodeFailed, NodeProcess
 from sitl.linklog import TappedEnd, write_raw, write_stats
-from sitl.oracle import OracleGap8, base_pose
-from sitl.render import render
+from sitl.oracle import OracleGap8
 from sitl.rotation import tilt, yaw_quat
 from sitl.scenario import Scenario
-from sitl.scene import scene_at, scene_update
+from sitl.scene.camera import DEFAULT_CAMERA, CameraModel, camera_pose, window
+from sitl.scene.render import render
+from sitl.scene.snapshot import scene_at, scene_update
+from sitl.scene.subject import builtin_subject, head_pose
+from sitl.scene.target import base_pose
 from sitl.sensors import Flow, Imu, Range
 from sitl.stm32 import SIM_EPOCH_UNIX_NS, Stm32
-from sitl.subject import builtin_subject, head_pose
 from sitl.testpilot import TestPilot
 from sitl.truth import DroneTruth, Vec3
 

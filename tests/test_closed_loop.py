@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from bench.closed_loop import format_breakdown, time_breakdown
 from perception.channel import NodeConfig
-from sitl.closed_loop_bench import format_breakdown, time_breakdown
 from sitl.gap8 import NodeProcess
 from sitl.rotation import tilt
 from sitl.scenario import SubjectSetup, load_scenario
@@ -151,7 +151,7 @@ def test_a_flight_that_crashes_early_still_runs_to_its_end(tmp_path, node):
 def test_the_whole_command_bench_times_real_flights_every_repeat(tmp_path):
     # The second repeat finds the first one's log: it must still fly (it once failed on
     # "--out exists" and the bench timed the error message).
-    from sitl.closed_loop_bench import command_wall
+    from bench.closed_loop import command_wall
 
     walls = [command_wall(tmp_path) for _ in range(2)]
     assert open_log(tmp_path / "command.mcap").summary().message_count > 10_000

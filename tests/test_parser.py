@@ -4,7 +4,7 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from link.bench import FALSE_START, decode_ours, decode_pymavlink
+from bench.link import FALSE_START, decode_ours, decode_pymavlink
 from link.dialect import statefly
 from link.parser import FrameParser
 from link.vectors import generate_frames
@@ -108,7 +108,7 @@ def test_extension_bytes_beyond_the_known_payload_are_ignored():
 
 
 def test_beats_pymavlink_on_loss_per_corruption():
-    from link.bench import corrupt_stream
+    from bench.link import corrupt_stream
     originals = [v.raw for v in generate_frames(2000, seed=1)]
     corrupted, events = corrupt_stream(originals, 40, np.random.default_rng(0))
     ours = set(decode_ours([corrupted])) & set(originals)

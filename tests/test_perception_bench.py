@@ -5,8 +5,8 @@ import math
 
 import pytest
 
+from bench.perception import GAP8_MS, REPEATS, BenchRow, run_bench, time_interleaved
 from perception import cli
-from perception.bench import GAP8_MS, REPEATS, BenchRow, run_bench, time_interleaved
 
 ROW_KEYS = {"name", "value", "unit", "anchor", "anchor_value", "speedup", "vs_eager", "repeats"}
 

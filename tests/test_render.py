@@ -8,15 +8,15 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from sitl.camera import CameraConfig, CameraModel, camera_pose, project, window
+from bench.render import follow_view
 from sitl.config import ConfigError, from_dict
-from sitl.render import grey, render, surface_pattern
-from sitl.render_bench import follow_view
-from sitl.behaviour import builtin_behaviour
-from sitl.room import Room, SurfaceLook
 from sitl.rotation import quat_from_euler
-from sitl.scene import Scene, scene_at
-from sitl.subject import (
+from sitl.scene.behaviour import builtin_behaviour
+from sitl.scene.camera import CameraConfig, CameraModel, camera_pose, project, window
+from sitl.scene.render import grey, render, surface_pattern
+from sitl.scene.room import Room, SurfaceLook
+from sitl.scene.snapshot import Scene, scene_at
+from sitl.scene.subject import (
     Body,
     Box,
     Capsule,

@@ -8,11 +8,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from sitl.behaviour import Behaviour, BehaviourError, builtin_behaviour
-from sitl.room import SURFACE_NAMES, Room
 from sitl.rotation import quat_to_matrix
-from sitl.scene import scene_at, scene_update
-from sitl.subject import (
+from sitl.scene.behaviour import Behaviour, BehaviourError, builtin_behaviour
+from sitl.scene.room import SURFACE_NAMES, Room
+from sitl.scene.snapshot import scene_at, scene_update
+from sitl.scene.subject import (
     BUILTIN_SUBJECT_IDS,
     Body,
     SubjectPose,

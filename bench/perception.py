@@ -3,7 +3,7 @@ its anchor, measured side by side in one run (medians over repeats).
 
 Rows:
 
-- renderer, ms per 160 x 160 frame, one OpenCV thread (:func:`sitl.render_bench.bench`:
+- renderer, ms per 160 x 160 frame, one OpenCV thread (:func:`bench.render.bench`:
   follow views at 1.5 m and 6 m), against the 1 ms target;
 - inference, ms per frame, batch 1, one torch thread, for each shipped model (``mlp`` is
   what the node flies by default): stock eager torch (float, default settings, under
@@ -82,7 +82,7 @@ def renderer_rows(repeats: int) -> list[BenchRow]:
     frames (OpenCV's thread count restored afterwards)."""
     import cv2
 
-    from sitl.render_bench import TARGET_MS, bench
+    from bench.render import TARGET_MS, bench
 
     frames = RENDER_FRAMES_PER_REPEAT * repeats
     threads = cv2.getNumThreads()

@@ -17,9 +17,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from sitl import schemas
-from sitl.behaviour import Behaviour
-from sitl.room import Room
-from sitl.subject import RGB, Body, Capsule, SubjectPose, SubjectSpec, body
+from sitl.scene.behaviour import Behaviour
+from sitl.scene.room import Room
+from sitl.scene.subject import RGB, Body, Capsule, SubjectPose, SubjectSpec, body
 from sitl.truth import Quat, Vec3
 
 # Walls and floor are drawn in Foxglove as thin slabs just outside the room volume.

@@ -4,7 +4,7 @@ over time, interpolated into a `SubjectPose` at any moment.
 Times are seconds relative to the anchor event, the moment the CNN output is enabled
 (t = 0 then; negative times are before it). Positions are ``world`` metres (the floor point
 below the pelvis), yaw is the facing direction in ``world`` (rad, from +x toward +y),
-posture 0 = standing … 1 = kneeling (`sitl.subject`).
+posture 0 = standing … 1 = kneeling (`sitl.scene.subject`).
 
 Between keyframes x and y are linear in time, yaw turns linearly along the shorter arc,
 and posture follows a smooth-step (3u² − 2u³) so the body starts and stops moving gently
@@ -39,7 +39,7 @@ except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib  # type: ignore[no-redef]
 
 from link.argtypes import read_text
-from sitl.subject import SubjectPose
+from sitl.scene.subject import SubjectPose
 
 BUILTIN_BEHAVIOURS: tuple[str, ...] = ("stand", "kneel")
 

@@ -3,7 +3,7 @@ to the 1 ms target and the GAP8's 20.8 ms per frame (docs/reference.md §10: 48 
 while the subject kneels (a new body every frame, so nothing of it is cached) and for the
 sensor (`CameraModel.capture`) on the rendered frames.
 
-    python -m sitl.render_bench [--frames N] [--png-dir DIR]
+    python -m bench.render [--frames N] [--png-dir DIR]
 """
 
 from __future__ import annotations
@@ -19,22 +19,22 @@ from typing import Any
 import cv2
 import numpy as np
 
-from sitl.camera import (
+from sitl.rotation import quat_from_euler
+from sitl.scene.camera import (
     DEFAULT_CAMERA,
     CameraConfig,
     CameraModel,
     CameraPose,
     camera_pose,
 )
-from sitl.render import render
-from sitl.room import Room
-from sitl.rotation import quat_from_euler
-from sitl.scene import Scene
-from sitl.subject import SubjectPose, body, builtin_subject
+from sitl.scene.render import render
+from sitl.scene.room import Room
+from sitl.scene.snapshot import Scene
+from sitl.scene.subject import SubjectPose, body, builtin_subject
 
 TARGET_MS = 1.0
 GAP8_MS = 20.8          # one frame at the GAP8's 48 frames/s (docs/reference.md §10)
-SUBJECT_XY = (6.0, 0.0)  # the subject's start in the default room (sitl.room)
+SUBJECT_XY = (6.0, 0.0)  # the subject's start in the default room (sitl.scene.room)
 DEFAULT_ROOM = Room()
 
 

@@ -1,12 +1,12 @@
 """The camera image of a `Scene`: the room and the articulated person, seen through the
-AI-deck pinhole (`sitl.camera`) from any camera pose inside the room, as a 160×160 linear
+AI-deck pinhole (`sitl.scene.camera`) from any camera pose inside the room, as a 160×160 linear
 grey image (float32 radiance; 1.0 = a white surface in full light at unit exposure), which
 `CameraModel.capture` turns into the sensor's 8-bit frame.
 
 opencv + numpy on one core, no GPU, no display: about 0.4 ms a frame while the subject
-holds still, 0.5 ms while it moves (`sitl.render_bench`). What depends on the room or the
+holds still, 0.5 ms while it moves (`bench.render`). What depends on the room or the
 body but not on the camera is prepared once per Room and per Body object (found by
-identity; `sitl.subject.body` gives the same object for an unchanged pose), so a frame
+identity; `sitl.scene.subject.body` gives the same object for an unchanged pose), so a frame
 costs only its camera-dependent work; the output is the same as without the caches.
 
 Projection: world → optical frame (z forward, x right, y down) → pinhole pixels. Everything
@@ -50,11 +50,11 @@ from typing import Generic, TypeVar
 import cv2
 import numpy as np
 
-from sitl.camera import DEFAULT_CAMERA, CameraConfig, CameraPose
-from sitl.room import Room, SurfaceLook
 from sitl.rotation import quat_to_matrix
-from sitl.scene import Scene
-from sitl.subject import RGB, Body
+from sitl.scene.camera import DEFAULT_CAMERA, CameraConfig, CameraPose
+from sitl.scene.room import Room, SurfaceLook
+from sitl.scene.snapshot import Scene
+from sitl.scene.subject import RGB, Body
 
 # Frames are small (160×160): OpenCV's thread pool costs more than it saves here, and the
 # other cores belong to the perception node or to other workers (3 % of a closed-loop
@@ -416,7 +416,7 @@ class _Boxes:
 @dataclass(frozen=True, slots=True)
 class _BodyDraw:
     """What `_draw_body` needs of a body that does not depend on the camera, in one room's
-    light (world): made once per Body and Room, since `sitl.subject.body` gives the same
+    light (world): made once per Body and Room, since `sitl.scene.subject.body` gives the same
     Body object for as long as the subject holds still. None for an absent kind."""
 
     light: np.ndarray            # the room's light direction (3,)
