@@ -91,98 +91,116 @@ class Commander:
                estimator_diverged: bool) -> Setpoint:
         """One 100 Hz step. ``link_up_since_ns``: last time a valid frame came from the
         GAP8 (None: never)."""
-        plan, fs, t = self.plan, self.failsafe, t_ns / 1e9
-        phase = self.phase
-        roll, pitch, yaw = state.euler
-        if phase in ("crashed", "landed"):
+        if self.phase in ("crashed", "landed"):
             self.setpoint = Setpoint(t_ns, armed=False)
             return self.setpoint
-        if phase != "idle" and _tilt(roll, pitch) > fs.crash_tilt_rad:
+        roll, pitch, _ = state.euler
+        if self.phase != "idle" and _tilt(roll, pitch) > self.failsafe.crash_tilt_rad:
             self._go(t_ns, "crashed", "crash: tilt beyond 60°, motors cut", "error")
             self.setpoint = Setpoint(t_ns, armed=False)
             return self.setpoint
-        if phase not in ("idle", "land"):
-            reason = None
-            if estimator_diverged:
-                reason = "estimator diverged"
-            elif plan.land_s and t >= plan.land_s:
-                reason = "mission complete"
-            elif phase in ("follow", "hold") and plan.task == "follow" and (
-                    link_up_since_ns is None or t_ns - link_up_since_ns > fs.link_timeout_s * 1e9):
-                reason = f"link to the GAP8 down for {fs.link_timeout_s:.1f} s"
-            if reason is not None:
-                self._land_z = state.position[2]
-                self._hold_here(state)
-                self._go(t_ns, "land", f"landing: {reason}", "info" if reason == "mission complete"
-                         else "warning")
-        phase = self.phase
+        self._supervise(t_ns, state, link_up_since_ns, estimator_diverged)
+        # A phase step returns None when it moved to a phase that acts in this same tick
+        # (idle → takeoff, hover → the task).
+        setpoint = None
+        while setpoint is None:
+            setpoint = self._PHASE_STEPS[self.phase](self, t_ns, state)
+        self.setpoint = setpoint
+        return setpoint
 
-        if phase == "idle":
-            if t < plan.takeoff_s:
-                self.setpoint = Setpoint(t_ns, armed=False)
-                return self.setpoint
-            self._home = state.position
-            self._climb_z = state.position[2]
-            self._hold_yaw = yaw
-            self._go(t_ns, "takeoff", f"take-off to {plan.takeoff_height_m:.2f} m")
-            phase = self.phase
+    def _supervise(self, t_ns: int, state: StateEstimate, link_up_since_ns: int | None,
+                   estimator_diverged: bool) -> None:
+        """Land on a diverged estimator, at the plan's landing time, or when the GAP8's
+        link stays down while following."""
+        plan, fs = self.plan, self.failsafe
+        if self.phase in ("idle", "land"):
+            return
+        reason = None
+        if estimator_diverged:
+            reason = "estimator diverged"
+        elif plan.land_s and t_ns / 1e9 >= plan.land_s:
+            reason = "mission complete"
+        elif self.phase in ("follow", "hold") and plan.task == "follow" and (
+                link_up_since_ns is None or t_ns - link_up_since_ns > fs.link_timeout_s * 1e9):
+            reason = f"link to the GAP8 down for {fs.link_timeout_s:.1f} s"
+        if reason is not None:
+            self._land_z = state.position[2]
+            self._hold_here(state)
+            self._go(t_ns, "land", f"landing: {reason}",
+                     "info" if reason == "mission complete" else "warning")
+
+    def _idle(self, t_ns: int, state: StateEstimate) -> Setpoint | None:
+        if t_ns / 1e9 < self.plan.takeoff_s:
+            return Setpoint(t_ns, armed=False)
+        self._home = state.position
+        self._climb_z = state.position[2]
+        self._hold_yaw = state.euler[2]
+        self._go(t_ns, "takeoff", f"take-off to {self.plan.takeoff_height_m:.2f} m")
+        return None
+
+    def _hover_z(self) -> float:
+        return self._home[2] + self.plan.takeoff_height_m
+
+    def _takeoff(self, t_ns: int, state: StateEstimate) -> Setpoint:
+        climb_speed, home, hover_z = self.failsafe.climb_speed_mps, self._home, self._hover_z()
+        self._climb_z = min(hover_z, self._climb_z + climb_speed / 100.0)
+        if self._climb_z >= hover_z and abs(state.position[2] - hover_z) < 0.05:
+            self._go(t_ns, "hover", "hovering")
+        # The ramp's speed as feed-forward: without it the position loop lags the ramp
+        # and its integrator winds up, overshooting the hover height for seconds.
+        climbing = climb_speed if self._climb_z < hover_z else 0.0
+        return Setpoint(t_ns, position=(home[0], home[1], self._climb_z),
+                        velocity=(0.0, 0.0, climbing), yaw=self._hold_yaw)
+
+    def _hover(self, t_ns: int, state: StateEstimate) -> Setpoint | None:
+        plan = self.plan
+        if t_ns / 1e9 >= plan.task_start_s and plan.task != "hover":
+            self._go(t_ns, plan.task, "follow enabled (CNN output enabled)"
+                     if plan.task == "follow" else "waypoints started")
+            return None
         home = self._home
-        hover_z = home[2] + plan.takeoff_height_m
-        if phase == "takeoff":
-            self._climb_z = min(hover_z, self._climb_z + fs.climb_speed_mps / 100.0)
-            if self._climb_z >= hover_z and abs(state.position[2] - hover_z) < 0.05:
-                self._go(t_ns, "hover", "hovering")
-            # The ramp's speed as feed-forward: without it the position loop lags the ramp
-            # and its integrator winds up, overshooting the hover height for seconds.
-            climbing = fs.climb_speed_mps if self._climb_z < hover_z else 0.0
-            self.setpoint = Setpoint(t_ns, position=(home[0], home[1], self._climb_z),
-                                     velocity=(0.0, 0.0, climbing), yaw=self._hold_yaw)
-            return self.setpoint
-        if phase == "hover":
-            if t >= plan.task_start_s and plan.task != "hover":
-                self._go(t_ns, plan.task, "follow enabled (CNN output enabled)"
-                         if plan.task == "follow" else "waypoints started")
-                phase = self.phase
-            else:
-                self.setpoint = Setpoint(t_ns, position=(home[0], home[1], hover_z),
-                                         yaw=self._hold_yaw)
-                return self.setpoint
-        if phase == "waypoints":
-            index = min(int((t - plan.task_start_s) / plan.waypoint_period_s),
-                        len(plan.waypoints_m) - 1)
-            if index != self._waypoint:
-                self._waypoint = index
-                self.events.append(Event(t_ns, "info", f"waypoint {index}: {plan.waypoints_m[index]}"))
-            self.setpoint = Setpoint(t_ns, position=plan.waypoints_m[index], yaw=self._hold_yaw)
-            return self.setpoint
-        if phase in ("follow", "hold"):
-            last = self.follower.last_valid_ns
-            fresh = last is not None and t_ns - last <= fs.pose_timeout_s * 1e9
-            if phase == "follow" and not fresh:
-                self._hold_here(state)
-                self._go(t_ns, "hold", f"no valid pose for {fs.pose_timeout_s * 1e3:.0f} ms: "
-                         "holding position", "warning")
-            elif phase == "hold" and fresh:
-                self._go(t_ns, "follow", "valid poses again: following")
-            if self.phase == "follow":
-                setpoint = self.follower.setpoint(t_ns, state)
-                if setpoint is not None:
-                    self.setpoint = setpoint
-                    return setpoint
-            self.setpoint = Setpoint(t_ns, position=self._hold, yaw=self._hold_yaw)
-            return self.setpoint
-        # land
+        return Setpoint(t_ns, position=(home[0], home[1], self._hover_z()), yaw=self._hold_yaw)
+
+    def _waypoints(self, t_ns: int, state: StateEstimate) -> Setpoint:
+        plan = self.plan
+        index = min(int((t_ns / 1e9 - plan.task_start_s) / plan.waypoint_period_s),
+                    len(plan.waypoints_m) - 1)
+        if index != self._waypoint:
+            self._waypoint = index
+            self.events.append(Event(t_ns, "info", f"waypoint {index}: {plan.waypoints_m[index]}"))
+        return Setpoint(t_ns, position=plan.waypoints_m[index], yaw=self._hold_yaw)
+
+    def _follow(self, t_ns: int, state: StateEstimate) -> Setpoint:
+        """Follow the pose, or hold position while no valid pose is fresh (``hold``)."""
+        timeout_s = self.failsafe.pose_timeout_s
+        last = self.follower.last_valid_ns
+        fresh = last is not None and t_ns - last <= timeout_s * 1e9
+        if self.phase == "follow" and not fresh:
+            self._hold_here(state)
+            self._go(t_ns, "hold", f"no valid pose for {timeout_s * 1e3:.0f} ms: "
+                     "holding position", "warning")
+        elif self.phase == "hold" and fresh:
+            self._go(t_ns, "follow", "valid poses again: following")
+        if self.phase == "follow":
+            setpoint = self.follower.setpoint(t_ns, state)
+            if setpoint is not None:
+                return setpoint
+        return Setpoint(t_ns, position=self._hold, yaw=self._hold_yaw)
+
+    def _land(self, t_ns: int, state: StateEstimate) -> Setpoint:
+        fs, home = self.failsafe, self._home
         self._land_z = max(0.0, self._land_z - fs.land_speed_mps / 100.0)
         floor = home[2] if home is not None else 0.0
         if state.position[2] - floor < fs.landed_height_m:
             self._go(t_ns, "landed", "landed, motors off")
-            self.setpoint = Setpoint(t_ns, armed=False)
-            return self.setpoint
+            return Setpoint(t_ns, armed=False)
         hold = self._hold or state.position
         sinking = -fs.land_speed_mps if self._land_z > 0.0 else 0.0
-        self.setpoint = Setpoint(t_ns, position=(hold[0], hold[1], self._land_z),
-                                 velocity=(0.0, 0.0, sinking), yaw=self._hold_yaw)
-        return self.setpoint
+        return Setpoint(t_ns, position=(hold[0], hold[1], self._land_z),
+                        velocity=(0.0, 0.0, sinking), yaw=self._hold_yaw)
+
+    _PHASE_STEPS = {"idle": _idle, "takeoff": _takeoff, "hover": _hover, "waypoints": _waypoints,
+                    "follow": _follow, "hold": _follow, "land": _land}
 
     def drain_events(self) -> list[Event]:
         events, self.events = self.events, []

@@ -6,7 +6,7 @@ import math
 import pytest
 
 from bench.perception import GAP8_MS, REPEATS, BenchRow, run_bench, time_interleaved
-from perception import cli
+from perception import cli, cli_parser
 
 ROW_KEYS = {"name", "value", "unit", "anchor", "anchor_value", "speedup", "vs_eager", "repeats"}
 
@@ -49,7 +49,7 @@ def test_interleaved_timing_runs_one_untimed_block_then_the_repeats():
 
 
 def test_cli_help_defaults_and_bad_repeats(capsys):
-    assert cli.BENCH_REPEATS == REPEATS
+    assert cli_parser.BENCH_REPEATS == REPEATS
     with pytest.raises(SystemExit) as exit_info:
         cli.main(["bench", "--repeats", "0"])
     assert exit_info.value.code == 2

@@ -12,7 +12,7 @@ from numpy.lib.stride_tricks import sliding_window_view
 from torch import nn
 from torch.ao.nn.intrinsic.quantized import ConvReLU2d as QuantisedConvReLU2d
 
-from perception import cli
+from perception import cli, cli_parser
 from perception.augment import central_batch
 from perception.data import CENTRAL_OFFSET, N_TEST_SUBJECTS, WINDOW_ROWS, open_dataset
 from perception.dataset import CHUNK, TEST_SUBJECTS, generate, generate_chunk
@@ -187,4 +187,4 @@ def test_quantize_command_refuses_bad_input_in_one_line(tiny_dataset, tmp_path, 
 
 
 def test_cli_defaults_agree_with_the_module():
-    assert cli.QUANTIZE_CALIBRATION == CALIBRATION_SAMPLES
+    assert cli_parser.QUANTIZE_CALIBRATION == CALIBRATION_SAMPLES

@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 import torch
 
-from perception import cli, data
+from perception import cli, cli_parser, data
 from perception import train as training
 from perception.augment import (AugmentConfig, augment_batch, batch_generator, crop_rows,
                                 max_shift_rows, synthetic_pitch)
@@ -342,8 +342,8 @@ def test_metrics_by_hand():
 # --- command line -------------------------------------------------------------------------
 
 def test_cli_constants_match_the_modules():
-    assert cli.MODEL_CHOICES == MODEL_NAMES
-    assert (cli.TRAIN_EPOCHS, cli.TRAIN_EPOCH_SAMPLES, cli.TRAIN_MAX_MINUTES) == (
+    assert cli_parser.MODEL_CHOICES == MODEL_NAMES
+    assert (cli_parser.TRAIN_EPOCHS, cli_parser.TRAIN_EPOCH_SAMPLES, cli_parser.TRAIN_MAX_MINUTES) == (
         training.MAX_EPOCHS, training.EPOCH_SAMPLES, training.MAX_MINUTES)
 
 
