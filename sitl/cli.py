@@ -201,13 +201,13 @@ def _comma_list(option: str, text: str, kind: type = str) -> tuple:
 
 def cmd_campaign(args: argparse.Namespace) -> int:
     from sitl.campaign import (
-        NAMED_MODELS,
         CampaignGrid,
         CampaignInterrupted,
         CampaignOptions,
         format_report,
         run_campaign,
     )
+    from sitl.gap8 import NAMED_MODELS
 
     models = tuple(m if m in NAMED_MODELS else str(Path(m).resolve())
                    for m in _comma_list("--models", args.models))

@@ -118,3 +118,9 @@ def to_dict(obj: Any) -> Any:
 
 def _join(path: str, key: str) -> str:
     return f"{path}.{key}" if path else key
+
+
+def one_line(exc: BaseException) -> str:
+    """``Type: first line of the message``: an error as one line of a report."""
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0] if text else ''}".rstrip(": ")
