@@ -222,6 +222,38 @@ def _atomic_torch_save(obj: object, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def _run_directory(path: str | os.PathLike) -> Path:
+    """``path`` created if needed; RunError unless a run can be written there."""
+    out = Path(path)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / ".writable").touch()
+        (out / ".writable").unlink()
+    except OSError as exc:
+        raise RunError(f"--out {out}: cannot write a run there "
+                       f"({exc.strerror or type(exc).__name__})") from None
+    return out
+
+
+def _resume(checkpoint_path: Path, device: torch.device, identity: dict, model: torch.nn.Module,
+            optimiser: torch.optim.Optimizer, scheduler) -> dict:
+    """Load the checkpoint into model, optimiser and scheduler; return its run record.
+    RunError if it is unreadable or was made by another configuration (``identity``)."""
+    try:
+        saved = torch.load(checkpoint_path, map_location=device, weights_only=True)
+    except Exception as exc:  # torch raises many types for a damaged file
+        raise RunError(f"{checkpoint_path}: unreadable checkpoint "
+                       f"({type(exc).__name__}); remove it to start over") from None
+    if saved["identity"] != identity:
+        differ = sorted(k for k in identity if saved["identity"].get(k) != identity[k])
+        raise RunError(f"{checkpoint_path.parent}: checkpoint was made with a different "
+                       f"{', '.join(differ)}; use another --out")
+    model.load_state_dict(saved["model"])
+    optimiser.load_state_dict(saved["optimizer"])
+    scheduler.load_state_dict(saved["scheduler"])
+    return saved["run"]
+
+
 def train(config: TrainConfig, *, command: list[str] | None = None,
           progress: bool = True) -> dict:
     """Train (or resume) the run ``config.out``; returns its manifest (module docstring)."""
@@ -238,14 +270,7 @@ def train(config: TrainConfig, *, command: list[str] | None = None,
     train_idx, val_idx = dataset.split("train"), dataset.split("val")
     if not len(train_idx) or not len(val_idx):
         raise RunError(f"{config.data}: the train and val splits must both be non-empty")
-    out = Path(config.out)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / ".writable").touch()
-        (out / ".writable").unlink()
-    except OSError as exc:
-        raise RunError(f"--out {out}: cannot write a run there "
-                       f"({exc.strerror or type(exc).__name__})") from None
+    out = _run_directory(config.out)
     checkpoint_path, model_path = out / "checkpoint.pt", out / "model.pt"
 
     torch.manual_seed(config.seed)
@@ -259,19 +284,7 @@ def train(config: TrainConfig, *, command: list[str] | None = None,
     identity = config.identity(dataset)
     run = {"epoch": 0, "best": math.inf, "best_epoch": 0, "history": [], "stopped": None}
     if checkpoint_path.exists():
-        try:
-            saved = torch.load(checkpoint_path, map_location=device, weights_only=True)
-        except Exception as exc:  # torch raises many types for a damaged file
-            raise RunError(f"{checkpoint_path}: unreadable checkpoint "
-                           f"({type(exc).__name__}); remove it to start over") from None
-        if saved["identity"] != identity:
-            differ = sorted(k for k in identity if saved["identity"].get(k) != identity[k])
-            raise RunError(f"{out}: checkpoint was made with a different {', '.join(differ)}; "
-                           f"use another --out")
-        model.load_state_dict(saved["model"])
-        optimiser.load_state_dict(saved["optimizer"])
-        scheduler.load_state_dict(saved["scheduler"])
-        run = saved["run"]
+        run = _resume(checkpoint_path, device, identity, model, optimiser, scheduler)
     with open(out / "metrics.jsonl", "w") as log:
         log.writelines(json.dumps(r) + "\n" for r in run["history"])
 

@@ -28,7 +28,9 @@ def yaw_quat(yaw: float) -> Quat:
 
 
 def quat_to_matrix(q: Quat) -> tuple[Vec3, Vec3, Vec3]:
-    """Rotation matrix (rows) of a unit quaternion (w, x, y, z)."""
+    """Rotation matrix (rows) of a unit quaternion (w, x, y, z), in the unit form; the
+    estimators' `flight.estimator.quaternion.body_to_world` is the firmware's form, kept
+    apart on purpose (its docstring says why)."""
     w, x, y, z = q
     return ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
             (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),

@@ -49,6 +49,12 @@ from filterpy.kalman import KalmanFilter
 
 from flight.estimator.base import Estimator
 from flight.estimator.lowpass import ImuFilterConfig, ImuFrontEnd
+from flight.estimator.quaternion import (
+    body_to_world,
+    euler_from_quaternion,
+    normalised,
+    rotate_by,
+)
 from flight.messages import (
     FlowReading,
     ImuReading,
@@ -60,8 +66,6 @@ from flight.messages import (
 
 #: physicalConstants.h GRAVITY_MAGNITUDE (m/s²), the firmware's value.
 GRAVITY = 9.81
-#: kalman_core.c EPS: keeps the rotation axis defined at zero rotation.
-_EPS = 1e-6
 #: kalman_core.c: attitude errors below this (rad) are not worth folding in; above the
 #: upper limit they are garbage and skipped.
 _FOLD_MIN_RAD = 0.1e-3
@@ -172,33 +176,6 @@ class KalmanConfig:
         return self.tof_std_a_m * (1.0 + math.exp(k * (distance_m - self.tof_point_a_m)))
 
 
-def _rotation(q: Quat) -> tuple[Vec3, Vec3, Vec3]:
-    """Rows of the body→world rotation matrix of the unit quaternion q = (w, x, y, z)."""
-    w, x, y, z = q
-    return ((w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)),
-            (2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)),
-            (2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z))
-
-
-def _rotate_by(q: Quat, vx: float, vy: float, vz: float) -> Quat:
-    """q ⊗ exp(v/2), normalised: q turned by the body-axis rotation vector v (rad)."""
-    angle = math.sqrt(vx * vx + vy * vy + vz * vz) + _EPS
-    ca = math.cos(angle / 2.0)
-    sa = math.sin(angle / 2.0) / angle
-    dw, dx, dy, dz = ca, sa * vx, sa * vy, sa * vz
-    w, x, y, z = q
-    return _normalised((w * dw - x * dx - y * dy - z * dz,
-                        w * dx + x * dw + y * dz - z * dy,
-                        w * dy - x * dz + y * dw + z * dx,
-                        w * dz + x * dy - y * dx + z * dw))
-
-
-def _normalised(q: Quat) -> Quat:
-    w, x, y, z = q
-    norm = math.sqrt(w * w + x * x + y * y + z * z) + _EPS
-    return (w / norm, x / norm, y / norm, z / norm)
-
-
 def _attitude_block(d0: float, d1: float, d2: float) -> list[list[float]]:
     """Second-order approximation of exp([−d]×) for Rodrigues parameters d (half angles):
     rotates the attitude-error covariance into a body frame turned by 2d (the paper's
@@ -207,15 +184,6 @@ def _attitude_block(d0: float, d1: float, d2: float) -> list[list[float]]:
     return [[1 - d1 * d1 / 2 - d2 * d2 / 2, d2 + d0 * d1 / 2, -d1 + d0 * d2 / 2],
             [-d2 + d0 * d1 / 2, 1 - d0 * d0 / 2 - d2 * d2 / 2, d0 + d1 * d2 / 2],
             [d1 + d0 * d2 / 2, -d0 + d1 * d2 / 2, 1 - d0 * d0 / 2 - d1 * d1 / 2]]
-
-
-def euler_from_quaternion(q: Quat) -> Vec3:
-    """(roll, pitch, yaw) in rad, ZYX (REP-103: positive pitch = nose down), of q."""
-    w, x, y, z = q
-    sin_pitch = max(-1.0, min(1.0, -2.0 * (x * z - w * y)))
-    return (math.atan2(2.0 * (y * z + w * x), w * w - x * x - y * y + z * z),
-            math.asin(sin_pitch),
-            math.atan2(2.0 * (x * y + w * z), w * w + x * x - y * y - z * z))
 
 
 class KalmanEstimator(Estimator):
@@ -273,7 +241,7 @@ class KalmanEstimator(Estimator):
                        + [c.std_initial_attitude_roll_pitch ** 2] * 2
                        + [c.std_initial_attitude_yaw ** 2])
         self._q = self._initial_q
-        self._r = _rotation(self._q)
+        self._r = body_to_world(self._q)
         self._t_ns = t_ns
         self._out_of_bounds = False
         self._accels: list[Vec3] = []  # filtered samples since the last prediction
@@ -371,12 +339,12 @@ class KalmanEstimator(Estimator):
         new_pz = pz + dt * (az + gy * px - gx * py - GRAVITY * r22)
         kf.x[:PZ + 1, 0] = (new_x, new_y, new_z, new_px, new_py, new_pz)
 
-        q = _rotate_by(self._q, gx * dt, gy * dt, gz * dt)
+        q = rotate_by(self._q, gx * dt, gy * dt, gz * dt)
         if not self.flying and self.config.attitude_reversion > 0.0:
             keep, pull = 1.0 - self.config.attitude_reversion, self.config.attitude_reversion
-            q = _normalised(tuple(keep * a + pull * b for a, b in zip(q, self._initial_q)))
+            q = normalised(tuple(keep * a + pull * b for a, b in zip(q, self._initial_q)))
         self._q = q
-        self._r = _rotation(q)
+        self._r = body_to_world(q)
         self._bound_covariance()
         self._check_bounds(new_x, new_y, new_z, new_px, new_py, new_pz)
         self._changed(t_ns)
@@ -471,13 +439,13 @@ class KalmanEstimator(Estimator):
         kf = self._kf
         big = max(abs(v0), abs(v1), abs(v2))
         if _FOLD_MIN_RAD < big < _FOLD_MAX_RAD:
-            self._q = _rotate_by(self._q, v0, v1, v2)
+            self._q = rotate_by(self._q, v0, v1, v2)
             # A P Aᵀ with A the identity but for the attitude block M (rows and columns
             # D0..D2). d = tan(|v|/2)·v/|v| ≈ v/2 for update-sized errors.
             a = self._fold
             a[D0:, D0:] = _attitude_block(v0 / 2.0, v1 / 2.0, v2 / 2.0)
             kf.P = a.dot(kf.P).dot(a.T)
-            self._r = _rotation(self._q)
+            self._r = body_to_world(self._q)
             # The firmware bounds P here whether it turned or not; unturned, P is as the
             # last update left it, already bounded, and bounding is idempotent.
             self._bound_covariance()

@@ -32,8 +32,9 @@ import math
 from dataclasses import dataclass, field
 
 from flight.estimator.base import Estimator
-from flight.estimator.ekf import GRAVITY, euler_from_quaternion
+from flight.estimator.ekf import GRAVITY
 from flight.estimator.lowpass import ImuFilterConfig, ImuFrontEnd
+from flight.estimator.quaternion import euler_from_quaternion
 from flight.messages import FlowReading, ImuReading, Quat, RangeReading, StateEstimate
 
 
