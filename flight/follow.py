@@ -90,7 +90,7 @@ class _ConstantVelocity:
     Predict and update are filterpy's ``KalmanFilter.predict`` and ``update`` (Joseph form)
     specialised to this model — F = [[1, dt], [0, 1]], H = [1, 0], scalar R — and written
     out in floats: filterpy's generic numpy algebra on 2×2 matrices cost ~40 µs per pose
-    and axis, the scalar form a few µs. ``tests/test_follow.py`` checks both give the same
+    and axis, the scalar form a few µs. ``tests/flight/test_follow.py`` checks both give the same
     posterior.
     """
 

@@ -19,12 +19,12 @@ TRAIN_STATE_SIZES = (1, 2)
 
 MODEL_CHOICES = ("stateless", "single", "fc", "double", "mlp")
 """``perception.models.MODEL_NAMES``, written out so that ``--help`` and bad input answer
-without importing torch; tests/test_training.py checks that the two agree (as it does for
+without importing torch; tests/perception/test_training.py checks that the two agree (as it does for
 the ``train`` defaults below and ``perception.train``'s)."""
 TRAIN_EPOCHS, TRAIN_EPOCH_SAMPLES, TRAIN_MAX_MINUTES = 100, 8192, 30.0
 QUANTIZE_CALIBRATION, BENCH_REPEATS = 1024, 20
 """``perception.quantize.CALIBRATION_SAMPLES`` and ``bench.perception.REPEATS``, written out
-for the same reason (tests/test_quantize.py and tests/test_perception_bench.py check them)."""
+for the same reason (tests/perception/test_quantize.py and tests/bench/test_perception.py check them)."""
 
 
 def _positive(kind: type):

@@ -120,6 +120,8 @@ def _snapshot(folder: Path) -> dict[str, bytes]:
             for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
+@pytest.mark.slow
+@pytest.mark.process
 @pytest.mark.parametrize("case", CASES, ids=[" ".join(c) for c in CASES])
 def test_bad_input_is_one_line_exit_2_and_touches_nothing(case, tmp):
     before = _snapshot(tmp)

@@ -1,3 +1,4 @@
+import pytest
 """The repository carries its own docs: nothing points outside it, and every section the
 code cites exists."""
 
@@ -16,6 +17,7 @@ def _tracked_text_files() -> list[Path]:
     return [p for p in paths if p.is_file()]
 
 
+@pytest.mark.process
 def test_no_file_refers_outside_the_repository():
     # The checkout's neighbour folder of the project's planning notes is not in a clone.
     neighbour = ".." + "/shared"   # spelt in two so that this file does not match itself
@@ -24,6 +26,7 @@ def test_no_file_refers_outside_the_repository():
     assert outside == []
 
 
+@pytest.mark.process
 def test_every_cited_reference_section_exists():
     sections = set(re.findall(r"^## (\d+)\. ", (ROOT / "docs" / "reference.md").read_text(),
                               re.M))

@@ -191,7 +191,7 @@ class KalmanEstimator(Estimator):
 
     ``filterpy.kalman.KalmanFilter`` holds x, P, Q and F. The measurement updates are its
     ``update`` specialised to the scalar measurements of this filter (:meth:`_scalar_update`;
-    ``tests/test_estimator.py`` checks it against filterpy's own update). What filterpy has
+    ``tests/flight/test_estimator.py`` checks it against filterpy's own update). What filterpy has
     no model for is written here: the nonlinear prediction of x and of the quaternion, the
     measurement Jacobians, the attitude fold and the firmware's covariance bounds.
     """
@@ -413,7 +413,7 @@ class KalmanEstimator(Estimator):
         K R Kᵀ terms sum to φφᵀ/s — and written so it takes half the numpy calls (each
         costs as much as ~40 float operations in Python) and is symmetric by construction
         (φᵢφⱼ = φⱼφᵢ), so the bounds need not symmetrise it. P stays positive semi-definite
-        (s > H P Hᵀ); ``tests/test_estimator.py`` checks the posterior against filterpy's
+        (s > H P Hᵀ); ``tests/flight/test_estimator.py`` checks the posterior against filterpy's
         own update.
         """
         kf = self._kf

@@ -1,7 +1,7 @@
 """Regenerate the committed pymavlink module from ``statefly.xml``.
 
 Run ``python -m link.dialect.generate`` after editing the XML. The module is committed
-(readable, no build step, no cache to go stale); ``tests/test_dialect.py`` regenerates it
+(readable, no build step, no cache to go stale); ``tests/link/test_dialect.py`` regenerates it
 into a temporary folder and fails when the committed copy differs.
 
 Wire protocol 2.0 is forced: mavgen's default, 1.0, silently drops message ids above 255,
