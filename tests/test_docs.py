@@ -1,10 +1,11 @@
-import pytest
 """The repository carries its own docs: nothing points outside it, and every section the
 code cites exists."""
 
 import re
 import subprocess
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
