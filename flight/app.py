@@ -28,7 +28,7 @@ from flight.commander import Commander, Event, FailsafeConfig, MissionPlan
 from flight.controller.cascade import CascadeController
 from flight.controller.gains import ControllerGains
 from flight.estimator.base import make_estimator
-from flight.follow import FollowConfig, Follower, SubjectPose, plausible
+from flight.follow import FollowConfig, Follower, PredictedPose, plausible
 from flight.messages import (
     Control,
     FlowReading,
@@ -119,7 +119,7 @@ class FlightApp:
             if frame.msgid != mavlink.MAVLINK_MSG_ID_STATEFLY_SUBJECT_POSE:
                 continue
             f = frame.fields()
-            pose = SubjectPose(f["capture_time_usec"] * 1000, f["x"], f["y"], f["z"], f["phi"],
+            pose = PredictedPose(f["capture_time_usec"] * 1000, f["x"], f["y"], f["z"], f["phi"],
                                bool(f["valid"]))
             if pose.valid and not plausible(pose, self.config.follow):
                 # Garbage that passed the CRC: counted, and treated as a missing pose.

@@ -33,7 +33,7 @@ from flight.messages import Setpoint, StateEstimate, Vec3
 
 
 @dataclass(frozen=True)
-class SubjectPose:
+class PredictedPose:
     """A prediction received from the GAP8 (``base`` frame of its capture time)."""
 
     capture_t_ns: int
@@ -75,7 +75,7 @@ class FollowConfig:
     max_height_offset_m: float = 4.0
 
 
-def plausible(pose: SubjectPose, config: FollowConfig) -> bool:
+def plausible(pose: PredictedPose, config: FollowConfig) -> bool:
     """Whether a received pose could be a real prediction (limits in :class:`FollowConfig`);
     NaN and infinities are not."""
     x, y, z, phi = pose.x, pose.y, pose.z, pose.phi
@@ -199,7 +199,7 @@ class Follower:
         i = bisect.bisect_right(self._history_t, t_ns) - 1
         return self._history[i] if i >= 0 else None
 
-    def subject_pose(self, pose: SubjectPose) -> bool:
+    def subject_pose(self, pose: PredictedPose) -> bool:
         """Take one prediction; False if it was unusable (invalid, or too old to place)."""
         if not pose.valid:
             return False

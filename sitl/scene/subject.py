@@ -308,13 +308,25 @@ class _LocalBody:
     head_z: float   # head centre height above the floor (m)
 
 
-@functools.lru_cache(maxsize=1024)
-def _local_body(spec: SubjectSpec, posture: float) -> _LocalBody:
-    """The body in the subject's own frame for one posture. Cached: a flight sees few
-    distinct postures (one while standing, one per frame while kneeling)."""
-    if not 0.0 <= posture <= 1.0:
-        raise ValueError(f"posture must be in [0, 1], got {posture}")
-    h, b, p = spec.height_m, spec.build, posture
+@dataclass(frozen=True, slots=True)
+class _Legs:
+    """The leg chain of one posture in the subject's frame: radii (m), the knee and ankle
+    from the hip (x forward, z up; m), the foot box, and the hip height that rests the
+    lowest point of the legs on the floor."""
+
+    r_hip: float
+    r_knee: float
+    r_ankle: float
+    knee: tuple[float, float]
+    ankle: tuple[float, float]
+    hip_z: float
+    foot_centre: tuple[float, float]
+    foot_size: tuple[float, float]   # (heel to toe, sole to top)
+    foot_rot: float
+
+
+def _legs(spec: SubjectSpec, p: float) -> _Legs:
+    h, b = spec.height_m, spec.build
     r_hip, r_knee = THIGH_RADII[0] * h * b, THIGH_RADII[1] * h * b
     r_ankle = SHANK_RADII[1] * h * b
     thigh_len, shank_len = THIGH * h, SHANK * h
@@ -336,25 +348,15 @@ def _local_body(spec: SubjectSpec, posture: float) -> _LocalBody:
     corners_z = [foot_point(fx, fz)[1] for fx in (-heel, toe) for fz in (-below, above)]
     # Rest the lowest point of the legs on the floor: that sets the hip height.
     hip_z = -min(-r_hip, kz - r_knee, az - r_ankle, *corners_z)
-    foot_cx, foot_cz = foot_point((toe - heel) / 2, (above - below) / 2)
+    return _Legs(r_hip, r_knee, r_ankle, (kx, kz), (ax, az), hip_z,
+                 foot_point((toe - heel) / 2, (above - below) / 2), (heel + toe, above + below),
+                 foot_rot)
 
-    hip_y = HIP_WIDTH * h * b / 2 - r_hip             # thighs flush with the pelvis sides
-    r_shoulder = UPPER_ARM_RADII[0] * h * b
-    shoulder_y = SHOULDER_WIDTH * h * b / 2 - r_shoulder
-    shoulder_z = hip_z + (SHOULDER_HEIGHT - HIP_HEIGHT) * h
-    torso_top = shoulder_z + TORSO_ABOVE_SHOULDER * h
-    torso_bottom = hip_z + (PELVIS_ABOVE_HIP - TORSO_PELVIS_OVERLAP) * h
-    head_z = hip_z + (1 - HEAD_HEIGHT / 2 - HIP_HEIGHT) * h
 
-    ua_rot = UPPER_ARM_SWING[0] + p * (UPPER_ARM_SWING[1] - UPPER_ARM_SWING[0])
-    fa_rot = FOREARM_SWING[0] + p * (FOREARM_SWING[1] - FOREARM_SWING[0])
-    ex, ez = _swing(ua_rot, UPPER_ARM * h)
-    wx, wz = _swing(fa_rot, FOREARM * h)
-    tx, tz = _swing(fa_rot, HAND * h)                 # hand in line with the forearm
-
-    capsules: list[_CapsuleFields] = [
-        ("neck", (0.0, 0.0, torso_top), (0.0, 0.0, head_z),
-         NECK_RADIUS * h * b, NECK_RADIUS * h * b, spec.skin_rgb)]
+def _trunk(spec: SubjectSpec, hip_z: float, shoulder_y: float, r_shoulder: float,
+           torso_top: float, torso_bottom: float) -> list[_BoxFields]:
+    """Torso, pelvis and the shirt's front panel (which tells the front from the back)."""
+    h, b = spec.height_m, spec.build
     boxes: list[_BoxFields] = [
         ("torso", (0.0, 0.0, (torso_top + torso_bottom) / 2),
          (TRUNK_DEPTH * h * b, 2 * (shoulder_y - r_shoulder), torso_top - torso_bottom),
@@ -373,31 +375,13 @@ def _local_body(spec: SubjectSpec, posture: float) -> _LocalBody:
          FRONT_PANEL_HEIGHT * torso_h),
         (1.0, 0.0, 0.0, 0.0),
         spec.front_rgb if spec.front_rgb is not None else contrast_rgb(spec.shirt_rgb)))
-    foot_q = _pitch_quat(foot_rot)
-    for side, sign in (("l", 1.0), ("r", -1.0)):
-        y_leg, y_arm = sign * hip_y, sign * shoulder_y
-        hip = (0.0, y_leg, hip_z)
-        knee = (kx, y_leg, hip_z + kz)
-        ankle = (ax, y_leg, hip_z + az)
-        shoulder = (0.0, y_arm, shoulder_z)
-        elbow = (ex, y_arm, shoulder_z + ez)
-        wrist = (ex + wx, y_arm, shoulder_z + ez + wz)
-        tip = (ex + wx + tx, y_arm, shoulder_z + ez + wz + tz)
-        capsules += [
-            (f"thigh_{side}", hip, knee, r_hip, r_knee, spec.trousers_rgb),
-            (f"shank_{side}", knee, ankle, r_knee, r_ankle, spec.trousers_rgb),
-            (f"upper_arm_{side}", shoulder, elbow, r_shoulder, UPPER_ARM_RADII[1] * h * b,
-             spec.shirt_rgb),
-            (f"forearm_{side}", elbow, wrist, FOREARM_RADII[0] * h * b,
-             FOREARM_RADII[1] * h * b, spec.sleeve_rgb),
-            (f"hand_{side}", wrist, tip, HAND_RADII[0] * h * b, HAND_RADII[1] * h * b,
-             spec.skin_rgb),
-        ]
-        boxes.append((f"foot_{side}", (foot_cx, y_leg, hip_z + foot_cz),
-                      (heel + toe, FOOT_WIDTH * h, above + below), foot_q, spec.shoes_rgb))
+    return boxes
 
+
+def _head_parts(spec: SubjectSpec, head_z: float) -> tuple[_EllipsoidFields, ...]:
+    h = spec.height_m
     head_radii = (HEAD_LENGTH * h / 2, HEAD_BREADTH * h / 2, HEAD_HEIGHT * h / 2)
-    ellipsoids = (
+    return (
         ("head", (0.0, 0.0, head_z), head_radii, (1.0, 0.0, 0.0, 0.0), spec.skin_rgb),
         # Hair: a slightly larger ellipsoid set back and up, so the face shows from the
         # front and the back of the head looks different, which the CNN needs for phi.
@@ -409,7 +393,60 @@ def _local_body(spec: SubjectSpec, posture: float) -> _LocalBody:
                    tuple(0.35 * c for c in spec.hair_rgb)),
         _face_part("nose", head_z, head_radii, NOSE_CENTRE, NOSE_RADII, spec.skin_rgb),
     )
-    return _LocalBody(ellipsoids, tuple(boxes), tuple(capsules), head_z)
+
+
+@functools.lru_cache(maxsize=1024)
+def _local_body(spec: SubjectSpec, posture: float) -> _LocalBody:
+    """The body in the subject's own frame for one posture. Cached: a flight sees few
+    distinct postures (one while standing, one per frame while kneeling)."""
+    if not 0.0 <= posture <= 1.0:
+        raise ValueError(f"posture must be in [0, 1], got {posture}")
+    h, b, p = spec.height_m, spec.build, posture
+    legs = _legs(spec, p)
+    hip_z, (kx, kz), (ax, az) = legs.hip_z, legs.knee, legs.ankle
+    hip_y = HIP_WIDTH * h * b / 2 - legs.r_hip        # thighs flush with the pelvis sides
+    r_shoulder = UPPER_ARM_RADII[0] * h * b
+    shoulder_y = SHOULDER_WIDTH * h * b / 2 - r_shoulder
+    shoulder_z = hip_z + (SHOULDER_HEIGHT - HIP_HEIGHT) * h
+    torso_top = shoulder_z + TORSO_ABOVE_SHOULDER * h
+    torso_bottom = hip_z + (PELVIS_ABOVE_HIP - TORSO_PELVIS_OVERLAP) * h
+    head_z = hip_z + (1 - HEAD_HEIGHT / 2 - HIP_HEIGHT) * h
+
+    ua_rot = UPPER_ARM_SWING[0] + p * (UPPER_ARM_SWING[1] - UPPER_ARM_SWING[0])
+    fa_rot = FOREARM_SWING[0] + p * (FOREARM_SWING[1] - FOREARM_SWING[0])
+    ex, ez = _swing(ua_rot, UPPER_ARM * h)
+    wx, wz = _swing(fa_rot, FOREARM * h)
+    tx, tz = _swing(fa_rot, HAND * h)                 # hand in line with the forearm
+
+    capsules: list[_CapsuleFields] = [
+        ("neck", (0.0, 0.0, torso_top), (0.0, 0.0, head_z),
+         NECK_RADIUS * h * b, NECK_RADIUS * h * b, spec.skin_rgb)]
+    boxes = _trunk(spec, hip_z, shoulder_y, r_shoulder, torso_top, torso_bottom)
+    foot_q = _pitch_quat(legs.foot_rot)
+    foot_cx, foot_cz = legs.foot_centre
+    for side, sign in (("l", 1.0), ("r", -1.0)):
+        y_leg, y_arm = sign * hip_y, sign * shoulder_y
+        hip = (0.0, y_leg, hip_z)
+        knee = (kx, y_leg, hip_z + kz)
+        ankle = (ax, y_leg, hip_z + az)
+        shoulder = (0.0, y_arm, shoulder_z)
+        elbow = (ex, y_arm, shoulder_z + ez)
+        wrist = (ex + wx, y_arm, shoulder_z + ez + wz)
+        tip = (ex + wx + tx, y_arm, shoulder_z + ez + wz + tz)
+        capsules += [
+            (f"thigh_{side}", hip, knee, legs.r_hip, legs.r_knee, spec.trousers_rgb),
+            (f"shank_{side}", knee, ankle, legs.r_knee, legs.r_ankle, spec.trousers_rgb),
+            (f"upper_arm_{side}", shoulder, elbow, r_shoulder, UPPER_ARM_RADII[1] * h * b,
+             spec.shirt_rgb),
+            (f"forearm_{side}", elbow, wrist, FOREARM_RADII[0] * h * b,
+             FOREARM_RADII[1] * h * b, spec.sleeve_rgb),
+            (f"hand_{side}", wrist, tip, HAND_RADII[0] * h * b, HAND_RADII[1] * h * b,
+             spec.skin_rgb),
+        ]
+        boxes.append((f"foot_{side}", (foot_cx, y_leg, hip_z + foot_cz),
+                      (legs.foot_size[0], FOOT_WIDTH * h, legs.foot_size[1]), foot_q,
+                      spec.shoes_rgb))
+    return _LocalBody(_head_parts(spec, head_z), tuple(boxes), tuple(capsules), head_z)
 
 
 # The bodies posed last, by the spec's identity (hashing a spec by value costs more than

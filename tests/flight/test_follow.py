@@ -5,7 +5,7 @@ import math
 import pytest
 
 from flight.commander import Commander, FailsafeConfig, MissionPlan
-from flight.follow import FollowConfig, Follower, SubjectPose
+from flight.follow import FollowConfig, Follower, PredictedPose
 from flight.messages import StateEstimate
 
 MS = 1_000_000
@@ -22,14 +22,14 @@ def test_pose_is_placed_with_the_state_at_capture_time():
     follower.remember(state(0, position=(0.0, 0.0, 0.5), yaw=0.0))
     follower.remember(state(100 * MS, position=(5.0, 5.0, 0.5), yaw=math.pi / 2))
     # Captured at 50 ms: the drone was still at the origin facing +x.
-    assert follower.subject_pose(SubjectPose(50 * MS, 4.0, 1.0, 1.2, 0.0))
+    assert follower.subject_pose(PredictedPose(50 * MS, 4.0, 1.0, 1.2, 0.0))
     (x, y, z), facing, _ = follower.subject(50 * MS)
     assert (x, y, z) == pytest.approx((4.0, 1.0, 1.7))
     assert math.remainder(facing - math.pi, math.tau) == pytest.approx(0.0)  # faces the drone
     # The same pose captured at 150 ms is placed with the turned, moved drone.
     follower2 = Follower(FollowConfig(camera_offset_m=(0.0, 0.0, 0.0)))
     follower2.remember(state(100 * MS, position=(5.0, 5.0, 0.5), yaw=math.pi / 2))
-    follower2.subject_pose(SubjectPose(150 * MS, 4.0, 1.0, 1.2, 0.0))
+    follower2.subject_pose(PredictedPose(150 * MS, 4.0, 1.0, 1.2, 0.0))
     (x, y, z), facing, _ = follower2.subject(150 * MS)
     assert (x, y, z) == pytest.approx((4.0, 9.0, 1.7))
     assert math.remainder(facing - 1.5 * math.pi, math.tau) == pytest.approx(0.0, abs=1e-9)
@@ -37,9 +37,9 @@ def test_pose_is_placed_with_the_state_at_capture_time():
 
 def test_poses_before_any_state_and_invalid_poses_are_ignored():
     follower = Follower()
-    assert not follower.subject_pose(SubjectPose(10 * MS, 4.0, 0.0, 1.0, 0.0))
+    assert not follower.subject_pose(PredictedPose(10 * MS, 4.0, 0.0, 1.0, 0.0))
     follower.remember(state(0))
-    assert not follower.subject_pose(SubjectPose(10 * MS, 4.0, 0.0, 1.0, 0.0, valid=False))
+    assert not follower.subject_pose(PredictedPose(10 * MS, 4.0, 0.0, 1.0, 0.0, valid=False))
     assert follower.subject(10 * MS) is None and follower.last_valid_ns is None
 
 
@@ -50,7 +50,7 @@ def test_setpoint_approaches_to_1_3_m_in_front_with_limited_speed_and_yaw_rate()
     follower.remember(here)
     # Subject 6 m ahead along the drone's yaw... placed so its head is at (6, 0, 1.7).
     c, s = math.cos(0.3), math.sin(0.3)
-    follower.subject_pose(SubjectPose(0, c * 6.0, -s * 6.0, 1.2, -0.3))
+    follower.subject_pose(PredictedPose(0, c * 6.0, -s * 6.0, 1.2, -0.3))
     sp = follower.setpoint(0, here)
     assert follower.target == pytest.approx((6.0 - 1.3, 0.0, 1.7), abs=1e-9)
     assert math.hypot(sp.velocity[0], sp.velocity[1]) == pytest.approx(1.2)  # capped
@@ -67,7 +67,7 @@ def test_target_height_stays_in_the_flight_envelope(head_z, target_z):
     follower = Follower(FollowConfig(camera_offset_m=(0.0, 0.0, 0.0)))
     here = state(0, position=(0.0, 0.0, 0.5))
     follower.remember(here)
-    follower.subject_pose(SubjectPose(0, 4.0, 0.0, head_z - 0.5, 0.0))
+    follower.subject_pose(PredictedPose(0, 4.0, 0.0, head_z - 0.5, 0.0))
     follower.setpoint(0, here)
     assert follower.target == pytest.approx((4.0 - 1.3, 0.0, target_z), abs=1e-9)
 
@@ -77,7 +77,7 @@ def test_constant_velocity_filter_tracks_a_walking_subject():
     follower.remember(state(0, position=(0.0, 0.0, 0.5)))
     for k in range(100):  # 2 s at 50 Hz, walking +y at 0.5 m/s
         t = k * 20 * MS
-        follower.subject_pose(SubjectPose(t, 5.0, 0.5 * t / 1e9, 1.2, 0.0))
+        follower.subject_pose(PredictedPose(t, 5.0, 0.5 * t / 1e9, 1.2, 0.0))
     (x, y, _), _, (vx, vy, _) = follower.subject(99 * 20 * MS)
     assert y == pytest.approx(0.5 * 1.98, abs=0.02)
     assert vy == pytest.approx(0.5, abs=0.05) and vx == pytest.approx(0.0, abs=0.05)
@@ -92,7 +92,7 @@ def _run(commander, follower, until_s, *, link_ns=lambda t: t, pose_every=None,
         s = state(t, position=(0.0, 0.0, z(t)), roll=tilt)
         follower.remember(s)
         if pose_every is not None and pose_every(t):
-            follower.subject_pose(SubjectPose(t, 5.0, 0.0, 1.2, 0.0))
+            follower.subject_pose(PredictedPose(t, 5.0, 0.0, 1.2, 0.0))
         commander.update(t, s, link_up_since_ns=link_ns(t), estimator_diverged=diverged(t))
         if not phases or phases[-1] != commander.phase:
             phases.append(commander.phase)

@@ -5,7 +5,7 @@ from dataclasses import replace
 
 import pytest
 
-from flight.follow import FollowConfig, SubjectPose, plausible
+from flight.follow import FollowConfig, PredictedPose, plausible
 from link.dialect import statefly as mavlink
 from sitl.oracle import OracleGap8
 from sitl.scenario import load_scenario
@@ -19,13 +19,13 @@ GARBAGE = [(4.0, 0.0, -1.06e22, 0.0), (math.nan, 0.0, 0.2, 0.0), (4.0, math.inf,
 
 @pytest.mark.parametrize("x, y, z, phi", GARBAGE)
 def test_implausible_poses_are_refused(x, y, z, phi):
-    assert not plausible(SubjectPose(0, x, y, z, phi), FollowConfig())
+    assert not plausible(PredictedPose(0, x, y, z, phi), FollowConfig())
 
 
 @pytest.mark.parametrize("x, y, z, phi", [(1.3, 0.0, 0.0, 0.0), (6.5, -2.0, 1.2, -3.1),
                                           (0.4, 0.3, -0.9, math.pi)])
 def test_real_poses_pass(x, y, z, phi):
-    assert plausible(SubjectPose(0, x, y, z, phi), FollowConfig())
+    assert plausible(PredictedPose(0, x, y, z, phi), FollowConfig())
 
 
 class _GarbleEveryFifth(OracleGap8):
