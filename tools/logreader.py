@@ -151,6 +151,15 @@ class FlightLog:
                                f"{message.log_time} ns ({exc})") from None
             yield channel.topic, message.log_time, value
 
+    def raw_messages(self) -> Iterator[tuple[str, int, bytes]]:
+        """``(topic, log_time_ns, bytes)`` of every message as it was written, in log-time
+        order; LogError for a damaged log (its salvage is not what was written)."""
+        if self._salvaged() is not None:
+            raise LogError(f"{self.path}: damaged (chunks lost); its raw messages are not "
+                           "the flight's")
+        for _, channel, message in self._records(None):
+            yield channel.topic, message.log_time, message.data
+
     def _salvaged_messages(self, salvage: Salvage, wanted: list[str] | None
                            ) -> Iterator[Entry]:
         for channel_id, log_time, data in salvage.messages:
