@@ -73,7 +73,7 @@ class FacingAnchor:
         self.goal: float | None = None       # set while turning to a new facing
         self._beyond_since_ns: int | None = None
         self._t_ns: int | None = None
-        #: Turns taken (a goal accepted), for the log and the tests.
+        #: Turns taken (a goal accepted): what the tests check the anchor by.
         self.turns = 0
 
     def update(self, t_ns: int, filtered: float, line_of_sight: float,

@@ -16,6 +16,7 @@ import ctypes
 import os
 import signal
 import sys
+from collections.abc import Callable
 
 _PR_SET_PDEATHSIG = 1   # <linux/prctl.h>
 
@@ -33,7 +34,7 @@ def die_with_parent(parent_pid: int | None = None) -> None:
         os._exit(1)
 
 
-def child_preexec() -> "callable":
+def child_preexec() -> Callable[[], None]:
     """A ``subprocess.Popen(preexec_fn=...)`` that makes the child die with this process."""
     parent = os.getpid()
     return lambda: die_with_parent(parent)
