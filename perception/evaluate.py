@@ -1,7 +1,8 @@
 """Held-out evaluation of a trained model: MAE and R² per output, overall and per subject.
 
 Inputs are what the drone sees in flight: the central 96-row window and the real state
-(no augmentation). Metrics, per output o over the N evaluated samples:
+(no augmentation). Metrics (computed by :mod:`sitl.scoring`, as the flights' are), per
+output o over the N evaluated samples:
 
 - MAE = mean |e|, with e = prediction - label, and for phi e wrapped to (-pi, pi] (an
   error of 2 pi - 0.1 rad is an error of 0.1 rad);
@@ -33,6 +34,8 @@ import torch
 from perception.augment import central_batch
 from perception.data import OUTPUTS, Dataset, wrap_angle
 from perception.models import MODEL_NAMES, Frontnet, build_model
+from sitl import scoring
+from sitl.scoring import regression_metrics
 
 MODEL_FORMAT = "statefly-frontnet-model/1"
 ENVELOPE_DISTANCE_M = (0.7, 2.0)
@@ -99,24 +102,6 @@ def load_model(path: str | os.PathLike) -> Frontnet:
     return model.eval()
 
 
-def regression_metrics(prediction: np.ndarray, target: np.ndarray) -> dict:
-    """``{"mae": {x, y, z, phi}, "r2": {...}, "n": N}`` of N x 4 predictions against N x 4
-    labels (module docstring: phi errors wrapped)."""
-    prediction = np.asarray(prediction, dtype=np.float64)
-    target = np.asarray(target, dtype=np.float64)
-    error = prediction - target
-    error[:, 3] = wrap_angle(error[:, 3])
-    ss_res = (error ** 2).sum(axis=0)
-    ss_tot = ((target - target.mean(axis=0)) ** 2).sum(axis=0)
-    mae = np.abs(error).mean(axis=0)
-    return {
-        "mae": {o: float(v) for o, v in zip(OUTPUTS, mae)},
-        "r2": {o: (float(1.0 - r / t) if t > 0 else None)
-               for o, r, t in zip(OUTPUTS, ss_res, ss_tot)},
-        "n": int(len(target)),
-    }
-
-
 def envelope_mask(labels: np.ndarray) -> np.ndarray:
     """Which samples (N x 4 labels) lie in the flight's envelope (module docstring)."""
     labels = np.asarray(labels, dtype=np.float64)
@@ -128,23 +113,14 @@ def envelope_mask(labels: np.ndarray) -> np.ndarray:
 
 def envelope_metrics(prediction: np.ndarray, target: np.ndarray) -> dict:
     """``{"mae", "bias": {x, y, z, phi}, "phi_slope", "n"}`` on the envelope samples of N x 4
-    predictions and labels (phi errors wrapped; no slope for fewer than two samples)."""
+    predictions and labels (:mod:`sitl.scoring`: phi errors wrapped; no slope for fewer
+    than two samples); each metric is None for every output on an empty envelope."""
     inside = envelope_mask(target)
-    prediction = np.asarray(prediction, dtype=np.float64)[inside]
     target = np.asarray(target, dtype=np.float64)[inside]
-    error = prediction - target
-    error[:, 3] = wrap_angle(error[:, 3])
-    n = int(len(target))
-    slope = None
-    if n >= 2 and np.ptp(target[:, 3]) > 0:
-        # The predicted phi next to the truth, so a wrap does not fake a slope.
-        predicted_phi = target[:, 3] + error[:, 3]
-        slope = float(np.polyfit(target[:, 3], predicted_phi, 1)[0])
-    mean = (lambda a: {o: float(v) for o, v in zip(OUTPUTS, a)}) if n else (
-        lambda a: {o: None for o in OUTPUTS})
-    return {"mae": mean(np.abs(error).mean(axis=0) if n else None),
-            "bias": mean(error.mean(axis=0) if n else None),
-            "phi_slope": slope, "n": n}
+    errors = scoring.pose_errors(np.asarray(prediction, dtype=np.float64)[inside], target)
+    nothing = {o: None for o in OUTPUTS}
+    return {"mae": scoring.mae(errors) or nothing, "bias": scoring.bias(errors) or nothing,
+            "phi_slope": scoring.phi_slope(errors, target), "n": len(errors)}
 
 
 @torch.no_grad()

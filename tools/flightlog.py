@@ -99,7 +99,8 @@ from typing import Any, Literal
 import numpy as np
 
 from link.parser import FrameParser
-from perception.data import OUTPUTS, wrap_angle
+from perception.data import OUTPUTS
+from sitl import scoring
 from sitl.schemas import LogLevel
 from tools.logreader import METADATA_NAME, FlightLog, LogError, LogSummary
 
@@ -343,17 +344,14 @@ class PoseSeries:
 
     capture_ns: np.ndarray        # (N,) int64, capture time of each prediction's frame
     predicted: np.ndarray         # (N, 4)
-    valid: np.ndarray             # (N,) bool: valid flag set and no null output
+    valid: np.ndarray             # (N,) bool: the valid flag (a null output is invalid too)
     truth_capture_ns: np.ndarray  # (M,) int64, sorted, unique
     truth: np.ndarray             # (M, 4)
 
-    def truth_index(self) -> np.ndarray:
-        """(N,) index of each prediction's truth record (same capture time), −1 if none."""
-        times = self.truth_capture_ns
-        if not len(times):
-            return np.full(len(self.capture_ns), -1)
-        where = np.minimum(np.searchsorted(times, self.capture_ns), len(times) - 1)
-        return np.where(times[where] == self.capture_ns, where, -1)
+    def score(self) -> scoring.Scored:
+        """The predictions scored against the truth (``sitl.scoring``)."""
+        return scoring.score_predictions(self.capture_ns, self.predicted, self.valid,
+                                         self.truth_capture_ns, self.truth)
 
 
 def _pose(message: Mapping[str, Any]) -> list[float]:
@@ -378,8 +376,8 @@ def read_poses(log: FlightLog, events: list[Event] | None = None) -> PoseSeries:
             if not any(math.isnan(v) for v in pose):
                 truths.setdefault(int(m["capture_time_ns"]), pose)
         else:
-            ok = m.get("valid", True) is not False and not any(math.isnan(v) for v in pose)
-            predictions.append((int(m["capture_time_ns"]), t_ns, pose, ok))
+            predictions.append((int(m["capture_time_ns"]), t_ns, pose,
+                                m.get("valid", True) is not False))
     # In order of receipt (a recovered log comes in file order).
     predictions.sort(key=lambda p: (p[1], p[0]))
     truth_times = np.array(sorted(truths), dtype=np.int64)
@@ -389,15 +387,6 @@ def read_poses(log: FlightLog, events: list[Event] | None = None) -> PoseSeries:
         valid=np.array([p[3] for p in predictions], dtype=bool),
         truth_capture_ns=truth_times,
         truth=np.array([truths[t] for t in truth_times], dtype=float).reshape(-1, 4))
-
-
-def pose_errors(poses: PoseSeries) -> tuple[np.ndarray, int, int]:
-    """(errors (n, 4) of the valid matched predictions, phi wrapped; unmatched; invalid)."""
-    index = poses.truth_index()
-    matched = poses.valid & (index >= 0)
-    errors = poses.predicted[matched] - poses.truth[index[matched]]
-    errors[:, 3] = wrap_angle(errors[:, 3])
-    return errors, int((poses.valid & (index < 0)).sum()), int((~poses.valid).sum())
 
 
 @dataclass(frozen=True)
@@ -431,10 +420,9 @@ def flight_mae(log: FlightLog, window: str = DEFAULT_WINDOW) -> FlightMae:
         poses = PoseSeries(everything.capture_ns[keep], everything.predicted[keep],
                            everything.valid[keep], everything.truth_capture_ns[keep_truth],
                            everything.truth[keep_truth])
-    errors, unmatched, invalid = pose_errors(poses)
-    mae = ({o: float(v) for o, v in zip(OUTPUTS, np.abs(errors).mean(axis=0))}
-           if len(errors) else None)
-    return FlightMae(meta, mae, len(errors), unmatched, invalid, len(poses.capture_ns))
+    scored = poses.score()
+    return FlightMae(meta, scored.mae, scored.n, scored.unmatched, scored.invalid,
+                     len(poses.capture_ns))
 
 
 # --- groups -------------------------------------------------------------------------------
@@ -625,51 +613,31 @@ def yaw_of(message: Mapping[str, Any]) -> float:
                       1.0 - 2.0 * (q["y"] ** 2 + q["z"] ** 2))
 
 
-def true_target(head: Sequence[float], facing_yaw: float, distance_m: float) -> list[float]:
-    """The paper's target: ``distance_m`` in front of the head along its facing yaw, at
-    eye level (world, m)."""
-    return [head[0] + distance_m * math.cos(facing_yaw),
-            head[1] + distance_m * math.sin(facing_yaw), head[2]]
-
-
-def follow_distance_m(meta: FlightMeta) -> float:
-    """The follow distance the flight flew to (m): the log's ``follow_distance_m``
-    metadata, else the flight stack's default (the paper's 1.3 m)."""
-    logged = meta.metadata.get("follow_distance_m")
-    if logged is not None:
-        value = _json_value(logged)
-        if isinstance(value, (int, float)) and math.isfinite(value) and value > 0:
-            return float(value)
-    from flight.follow import FollowConfig  # filterpy is slow to import: only if needed
-
-    return FollowConfig().distance_m
-
-
 def read_follow(log: FlightLog, meta: FlightMeta,
                 target: Literal["truth", "follow"] = "truth") -> FollowSeries:
     """The drone (``/truth/drone``), the target (module docstring) and t = 0."""
     target_topic = "/truth/subject" if target == "truth" else "/follow/target"
-    distance_m = follow_distance_m(meta) if target == "truth" else 0.0
     drone: list[tuple[int, list[float]]] = []
-    goal: list[tuple[int, list[float]]] = []
+    goal: list[tuple[int, list[float], float]] = []  # time, position, yaw
     events: list[Event] = []
     for topic, t_ns, m in log.messages(("/truth/drone", target_topic, "/events")):
         if topic == "/truth/drone":
             drone.append((t_ns, position_of(m)))
         elif topic == target_topic:
-            point = position_of(m)
-            goal.append((t_ns, true_target(point, yaw_of(m), distance_m)
-                         if target == "truth" else point))
+            goal.append((t_ns, position_of(m), yaw_of(m) if target == "truth" else 0.0))
         else:
             events.append(event_of(t_ns, m))
     drone.sort(key=lambda s: s[0])
     goal.sort(key=lambda s: s[0])
     events.sort(key=lambda e: e.t_ns)
+    goal_xyz = np.array([s[1] for s in goal], dtype=float).reshape(-1, 3)
+    if target == "truth":
+        goal_xyz = scoring.true_target(goal_xyz, np.array([s[2] for s in goal]),
+                                       scoring.follow_distance_m(meta.metadata))
     return FollowSeries(
         np.array([s[0] for s in drone], dtype=np.int64),
         np.array([s[1] for s in drone], dtype=float).reshape(-1, 3),
-        np.array([s[0] for s in goal], dtype=np.int64),
-        np.array([s[1] for s in goal], dtype=float).reshape(-1, 3),
+        np.array([s[0] for s in goal], dtype=np.int64), goal_xyz,
         enable_time_ns(events, meta))
 
 
@@ -697,9 +665,8 @@ def follow_errors(series: FollowSeries, t_s: np.ndarray) -> tuple[np.ndarray, np
     if series.enabled_ns is None:
         raise ValueError("the flight has no CNN enable time")
     grid_ns = series.enabled_ns + np.round(t_s * NS_PER_S).astype(np.int64)
-    delta = resample(series.drone_ns, series.drone, grid_ns) - resample(
-        series.target_ns, series.target, grid_ns)
-    return np.hypot(delta[:, 0], delta[:, 1]), delta[:, 2]
+    return scoring.follow_errors(resample(series.drone_ns, series.drone, grid_ns),
+                                 resample(series.target_ns, series.target, grid_ns))
 
 
 @dataclass(frozen=True)

@@ -2,7 +2,7 @@
 (``flightlog hold``, issue 12).
 
 A flight is judged by what the drone does, against the paper's target: 1.3 m in front of
-the *true* head along its true facing, at eye level (``tools.flightlog.true_target``), not
+the *true* head along its true facing, at eye level (``sitl.scoring.true_target``), not
 the flight stack's own ``/follow/target``. Times are seconds after t = 0, the moment the
 CNN output was enabled. Per flight:
 
@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 
+from sitl import scoring
 from tools import flightlog as fl
 from tools.logreader import FlightLog
 
@@ -97,7 +98,8 @@ def flight_hold(log: FlightLog, path: str = "") -> FlightHold:
         raise fl.FlightlogError(f"{name}: no /truth/drone or /truth/subject after t = 0")
     head_ns = np.array([h[0] for h in head], dtype=np.int64)
     head_xyz = np.array([h[1] for h in head], dtype=float)
-    target = np.array([fl.true_target(h[1], h[2], fl.follow_distance_m(meta)) for h in head])
+    target = scoring.true_target(head_xyz, np.array([h[2] for h in head]),
+                                 scoring.follow_distance_m(meta.metadata))
     at = fl.resample(np.array([d[0] for d in drone], dtype=np.int64),
                      np.array([d[1] for d in drone], dtype=float), head_ns)
     keep = ~np.isnan(at[:, 0])
@@ -105,8 +107,8 @@ def flight_hold(log: FlightLog, path: str = "") -> FlightHold:
         raise fl.FlightlogError(f"{name}: the drone's and the head's samples do not overlap")
     head_ns, head_xyz, target, at = head_ns[keep], head_xyz[keep], target[keep], at[keep]
     t_s = (head_ns - enabled_ns) / fl.NS_PER_S
-    horizontal = np.hypot(*(at[:, :2] - target[:, :2]).T)
-    vertical = np.abs(at[:, 2] - target[:, 2])
+    horizontal, vertical = scoring.follow_errors(at, target)
+    vertical = np.abs(vertical)
     steady = t_s >= t_s[-1] - STEADY_S
     reached = np.flatnonzero(horizontal <= REACH_M)
     orbit = 0.0
