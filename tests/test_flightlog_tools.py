@@ -24,7 +24,7 @@ from link.parser import FrameParser
 from sitl import schemas
 from sitl.flightlog import FlightLogWriter
 from sitl.schemas import SCHEMAS, TOPICS
-from tools import flightlog as fl
+from tools.flightlog import tlog
 from tools.flightlog_cli import FIGURE_PX, main
 from tools.logreader import read_messages
 
@@ -412,7 +412,7 @@ def _mavutil_messages(path: Path, monkeypatch) -> list[Any]:
 
     monkeypatch.setattr(mavutil, "mavlink", mavutil.mavlink)
     monkeypatch.setattr(mavutil, "current_dialect", mavutil.current_dialect)
-    connection = mavutil.mavlink_connection(str(path), dialect=fl.register_pymavlink_dialect())
+    connection = mavutil.mavlink_connection(str(path), dialect=tlog.register_pymavlink_dialect())
     messages = []
     try:
         while (message := connection.recv_match()) is not None:
@@ -633,7 +633,7 @@ def test_a_real_flight_exports_its_link_as_a_tlog_pymavlink_reads(real_flight: P
     # The frames and arrival times, found here independently: per direction, the bytes in
     # order with each byte's arrival (that of the last byte of its delivery chunk).
     expected = []
-    for direction in fl.LINK_DIRECTIONS:
+    for direction in tlog.LINK_DIRECTIONS:
         raw = [m for _, _, m in read_messages(real_flight, "/link/raw")
                if m["direction"] == direction]
         stream = b"".join(base64.b64decode(m["data"]) for m in raw)

@@ -27,15 +27,46 @@ from tqdm import tqdm
 
 from link import argtypes
 from perception.data import OUTPUTS
-from tools import flightlog as fl
 from tools import hold
+from tools.flightlog import FlightlogError
+from tools.flightlog.compare import compare
+from tools.flightlog.csvexport import CSV_RATE_HZ, export_csv
+from tools.flightlog.figure import FIGURE_PX, render_figure
+from tools.flightlog.follow import (
+    CONFIDENCE,
+    PLOT_RATE_HZ,
+    FollowSeries,
+    follow_curves,
+    plottable,
+    read_follow,
+)
+from tools.flightlog.info import log_info
+from tools.flightlog.mae import (
+    BASELINE_MODEL,
+    DEFAULT_WINDOW,
+    NEW_MODEL,
+    WINDOWS,
+    FlightMae,
+    GroupMae,
+    Mae,
+    ModelChange,
+    flight_mae,
+    group_mae,
+    model_changes,
+)
+from tools.flightlog.meta import (
+    DEFAULT_GROUP_BY,
+    GROUP_KEYS,
+    FlightMeta,
+    check_group_keys,
+    find_logs,
+    read_meta,
+    recovery_note,
+)
+from tools.flightlog.tlog import export_tlog
 from tools.logreader import FlightLog, LogError, open_log
 
 PROG = "flightlog"
-#: The figure: fixed size and resolution, so the PNG is FIGURE_PX pixels.
-FIGURE_SIZE_IN = (11.0, 7.0)
-FIGURE_DPI = 100
-FIGURE_PX = (round(FIGURE_SIZE_IN[0] * FIGURE_DPI), round(FIGURE_SIZE_IN[1] * FIGURE_DPI))
 UNITS = {"x": "m", "y": "m", "z": "m", "phi": "rad"}
 
 T = TypeVar("T")
@@ -48,13 +79,13 @@ def _warn(message: str) -> None:
 def _each_log(paths: Sequence[str], read: Callable[[FlightLog], T]) -> list[T]:
     """``read`` applied to every log named (directories searched), with a progress bar on
     a terminal and a warning for each recovered (truncated) or damaged file."""
-    logs = fl.find_logs(paths)
+    logs = find_logs(paths)
     results = []
     for path in tqdm(logs, unit="log", disable=None if len(logs) > 1 else True,
                      leave=False, file=sys.stderr):
         log = open_log(path)
         if log.recovered or log.damaged:
-            _warn(fl.recovery_note(log))
+            _warn(recovery_note(log))
         results.append(read(log))
     return results
 
@@ -84,8 +115,8 @@ def _models(text: str) -> tuple[str, str]:
 
 def _group_keys(text: str) -> tuple[str, ...]:
     try:
-        return fl.check_group_keys([k.strip() for k in text.split(",") if k.strip()])
-    except fl.FlightlogError as exc:
+        return check_group_keys([k.strip() for k in text.split(",") if k.strip()])
+    except FlightlogError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
@@ -116,7 +147,7 @@ def _pct(x: float | None) -> str:
     return "n/a" if x is None else f"{x:+.0f} %"
 
 
-def _meta_dict(meta: fl.FlightMeta) -> dict[str, Any]:
+def _meta_dict(meta: FlightMeta) -> dict[str, Any]:
     return {"path": str(meta.path), "scenario": meta.scenario, "behaviour": meta.behaviour,
             "subject": meta.subject, "model": meta.model, "seed": meta.seed,
             "flight": meta.flight, "recovered": meta.recovered}
@@ -136,7 +167,7 @@ def _damage_text(s) -> str:
 
 
 def cmd_info(args: argparse.Namespace) -> int:
-    info = fl.log_info(open_log(args.file))
+    info = log_info(open_log(args.file))
     meta, s = info.meta, info.summary
     if args.json:
         _print_json({
@@ -189,17 +220,17 @@ def cmd_info(args: argparse.Namespace) -> int:
 # --- mae ----------------------------------------------------------------------------------
 
 
-def _flight_row(f: fl.FlightMae) -> dict[str, Any]:
+def _flight_row(f: FlightMae) -> dict[str, Any]:
     return {**_meta_dict(f.meta), "mae": f.mae, "n": f.n, "unmatched": f.unmatched,
             "invalid": f.invalid, "predictions": f.predictions}
 
 
-def format_mae_table(flights: Sequence[fl.FlightMae], groups: Sequence[fl.GroupMae],
-                     changes: Sequence[fl.ModelChange], by: Sequence[str]) -> str:
+def format_mae_table(flights: Sequence[FlightMae], groups: Sequence[GroupMae],
+                     changes: Sequence[ModelChange], by: Sequence[str]) -> str:
     """The per-flight table, the grouped table and the paper-style change lines."""
     head = f"{'x [m]':>7} {'y [m]':>7} {'z [m]':>7} {'phi [rad]':>9}"
 
-    def values(mae: fl.Mae | None) -> str:
+    def values(mae: Mae | None) -> str:
         if mae is None:
             return f"{'-':>7} {'-':>7} {'-':>7} {'-':>9}"
         return f"{mae['x']:7.3f} {mae['y']:7.3f} {mae['z']:7.3f} {mae['phi']:9.3f}"
@@ -229,9 +260,9 @@ def format_mae_table(flights: Sequence[fl.FlightMae], groups: Sequence[fl.GroupM
 
 
 def cmd_mae(args: argparse.Namespace) -> int:
-    flights = _each_log(args.paths, lambda log: fl.flight_mae(log, args.window))
-    groups = fl.group_mae(flights, args.by)
-    changes = fl.model_changes(groups, *args.models)
+    flights = _each_log(args.paths, lambda log: flight_mae(log, args.window))
+    groups = group_mae(flights, args.by)
+    changes = model_changes(groups, *args.models)
     if args.json:
         _print_json({
             "by": list(args.by),
@@ -263,8 +294,8 @@ def cmd_hold(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    flights = _each_log(args.paths, lambda log: fl.flight_mae(log, args.window))
-    result = fl.compare(flights, *args.models)
+    flights = _each_log(args.paths, lambda log: flight_mae(log, args.window))
+    result = compare(flights, *args.models)
     if args.json:
         _print_json({
             "baseline": result.baseline, "new": result.new, "n_pairs": len(result.pairs),
@@ -295,62 +326,23 @@ def cmd_compare(args: argparse.Namespace) -> int:
 # --- plot ---------------------------------------------------------------------------------
 
 
-def render_figure(curves: Sequence[fl.FollowCurves], out: Path, target: str) -> None:
-    """The in-field figure: per scenario (rows) horizontal distance and vertical delta
-    (columns), one mean line and band per model. Bare Figure on the Agg canvas: no GUI."""
-    from matplotlib.figure import Figure
-
-    scenarios = list(dict.fromkeys(c.scenario for c in curves))
-    models = sorted({c.model for c in curves})
-    palette = {fl.BASELINE_MODEL: "tab:orange", fl.NEW_MODEL: "tab:blue"}
-    spare = iter(["tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:gray"])
-    colours = {m: palette.get(m) or next(spare, "black") for m in models}
-    fig = Figure(figsize=FIGURE_SIZE_IN, dpi=FIGURE_DPI)
-    axes = fig.subplots(len(scenarios), 2, squeeze=False, sharex=True)
-    letters = iter("ABCDEFGHIJKLMNOPQRSTUVWXYZ")
-    what = "target (truth)" if target == "truth" else "/follow/target"
-    for row, scenario in zip(axes, scenarios):
-        for ax, name, label in ((row[0], "horizontal", f"horizontal distance from {what} [m]"),
-                                (row[1], "vertical", "vertical delta, drone − target [m]")):
-            for c in (c for c in curves if c.scenario == scenario):
-                band = getattr(c, name)
-                ax.plot(c.t_s, band.mean, color=colours[c.model],
-                        label=f"{c.model} (n = {c.flights})")
-                ax.fill_between(c.t_s, band.low, band.high, color=colours[c.model],
-                                alpha=0.25, linewidth=0)
-            if name == "vertical":
-                ax.axhline(0.0, color="k", lw=0.5)
-            ax.set_title(f"{next(letters)}) {scenario}: {name}", fontsize=10)
-            ax.set_ylabel(label, fontsize=9)
-            ax.grid(alpha=0.3)
-            ax.legend(fontsize=8)
-    for ax in axes[-1]:
-        ax.set_xlabel("time since the CNN output was enabled [s]")
-    fig.suptitle(f"mean and {fl.CONFIDENCE:.0%} confidence interval over flights", fontsize=10)
-    fig.tight_layout()
-    try:
-        fig.savefig(out, dpi=FIGURE_DPI)  # no bbox_inches="tight": it would change the size
-    except OSError as exc:
-        raise fl.FlightlogError(f"{out}: cannot write ({exc.strerror})") from None
-
-
 def cmd_plot(args: argparse.Namespace) -> int:
-    def read(log: FlightLog) -> tuple[fl.FlightMeta, fl.FollowSeries]:
-        meta = fl.read_meta(log)
-        return meta, fl.read_follow(log, meta, args.target)
+    def read(log: FlightLog) -> tuple[FlightMeta, FollowSeries]:
+        meta = read_meta(log)
+        return meta, read_follow(log, meta, args.target)
 
     usable = []
     for meta, series in _each_log(args.paths, read):
-        why = fl.plottable(series)
+        why = plottable(series)
         if why is None:
             usable.append((meta, series))
         else:
             _warn(f"{meta.path}: left out of the figure: {why}")
-    curves = fl.follow_curves(usable, rate_hz=args.rate)
+    curves = follow_curves(usable, rate_hz=args.rate)
     render_figure(curves, args.out, args.target)
     if args.json:
         _print_json({"out": str(args.out), "width_px": FIGURE_PX[0], "height_px": FIGURE_PX[1],
-                     "target": args.target, "confidence": fl.CONFIDENCE, "curves": [
+                     "target": args.target, "confidence": CONFIDENCE, "curves": [
                          {"scenario": c.scenario, "model": c.model, "flights": c.flights,
                           "t_s": c.t_s, **{name: {"mean": b.mean, "low": b.low,
                                                   "high": b.high, "n": b.n}
@@ -371,16 +363,16 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 def cmd_export(args: argparse.Namespace) -> int:
     if args.csv is None and args.tlog is None:
-        raise fl.FlightlogError("export: give --csv DIR, --tlog OUT.tlog or both")
+        raise FlightlogError("export: give --csv DIR, --tlog OUT.tlog or both")
     log = open_log(args.file)
     if log.recovered or log.damaged:
-        _warn(fl.recovery_note(log))
+        _warn(recovery_note(log))
     report: dict[str, Any] = {"file": str(log.path)}
     if args.csv is not None:
-        written = fl.export_csv(log, args.csv, args.rate)
+        written = export_csv(log, args.csv, args.rate)
         report["csv"] = {"dir": str(args.csv), "rate_hz": args.rate, "rows": written}
     if args.tlog is not None:
-        traffic = fl.export_tlog(log, args.tlog)
+        traffic = export_tlog(log, args.tlog)
         per_direction = {d: sum(f.direction == d for f in traffic.frames)
                          for d in traffic.bytes_received}
         report["tlog"] = {"file": str(args.tlog), "frames": len(traffic.frames),
@@ -406,89 +398,103 @@ def cmd_export(args: argparse.Namespace) -> int:
 # --- the parser ---------------------------------------------------------------------------
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argtypes.OneLineParser(
-        prog=PROG, description="StateFly flight-log tools: info, prediction MAE, the "
-                               "in-field figure, the paired model comparison, exports.")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    models = dict(type=_models, default=(fl.BASELINE_MODEL, fl.NEW_MODEL), metavar="BASE,NEW",
-                  help=f"the two models compared (default: {fl.BASELINE_MODEL},{fl.NEW_MODEL})")
-    paths = dict(nargs="+", metavar="FILE|DIR", help="flight logs, or directories of *.mcap")
-    window = dict(choices=fl.WINDOWS, default=fl.DEFAULT_WINDOW,
-                  help="experiment: frames from the CNN enable on, as the paper scores its "
-                       "flights (default); whole: every frame, the hover before it too")
+def _shared_options() -> dict[str, dict[str, Any]]:
+    """Options several commands take, as ``add_argument`` keywords."""
+    return {
+        "paths": {"nargs": "+", "metavar": "FILE|DIR",
+                  "help": "flight logs, or directories of *.mcap"},
+        "--by": {"type": _group_keys, "default": DEFAULT_GROUP_BY, "metavar": "KEYS",
+                 "help": f"comma-separated group keys from {','.join(GROUP_KEYS)} "
+                         f"(default: {','.join(DEFAULT_GROUP_BY)})"},
+        "--models": {"type": _models, "default": (BASELINE_MODEL, NEW_MODEL),
+                     "metavar": "BASE,NEW", "help": "the two models compared "
+                     f"(default: {BASELINE_MODEL},{NEW_MODEL})"},
+        "--window": {"choices": WINDOWS, "default": DEFAULT_WINDOW,
+                     "help": "experiment: frames from the CNN enable on, as the paper scores "
+                             "its flights (default); whole: every frame, the hover before it "
+                             "too"},
+    }
 
-    p = sub.add_parser("info", help="topics, counts, rates, metadata and events of one log",
-                       description="What one flight log holds: topics with counts and rates, "
-                                   "duration, scenario, model, seed, subject, events; for a "
-                                   "truncated log, how much was recovered.")
+
+def _add_command(sub: argparse._SubParsersAction, name: str, func: Callable, help_: str,
+                 description: str, shared: Sequence[str] = ()) -> argparse.ArgumentParser:
+    """One subcommand run by ``func``, with the ``shared`` options (:func:`_shared_options`)
+    in that order; the caller adds the command's own options after them."""
+    p = sub.add_parser(name, help=help_, description=description)
+    options = _shared_options()
+    for option in shared:
+        p.add_argument(option, **options[option])
+    p.set_defaults(func=func)
+    return p
+
+
+def _add_analyses(sub: argparse._SubParsersAction) -> None:
+    """info, mae, hold: one log's content, the predictions' MAE, the follow quality."""
+    p = _add_command(sub, "info", cmd_info, "topics, counts, rates, metadata and events of "
+                     "one log", "What one flight log holds: topics with counts and rates, "
+                     "duration, scenario, model, seed, subject, events; for a truncated log, "
+                     "how much was recovered.")
     p.add_argument("file", metavar="FILE")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.set_defaults(func=cmd_info)
-
-    p = sub.add_parser("mae", help="MAE of the predictions, per flight and grouped",
-                       description="MAE of the predictions against the ground truth of the "
-                                   "same capture time (x, y, z in m; phi in rad, wrapped), per "
-                                   "flight and per group, with the change between models.")
-    p.add_argument("paths", **paths)
-    p.add_argument("--by", type=_group_keys, default=fl.DEFAULT_GROUP_BY, metavar="KEYS",
-                   help=f"comma-separated group keys from {','.join(fl.GROUP_KEYS)} "
-                        f"(default: {','.join(fl.DEFAULT_GROUP_BY)})")
-    p.add_argument("--models", **models)
-    p.add_argument("--window", **window)
+    p = _add_command(sub, "mae", cmd_mae, "MAE of the predictions, per flight and grouped",
+                     "MAE of the predictions against the ground truth of the same capture "
+                     "time (x, y, z in m; phi in rad, wrapped), per flight and per group, "
+                     "with the change between models.",
+                     shared=("paths", "--by", "--models", "--window"))
     p.add_argument("--json", action="store_true", help="per flight and per group: mae and n")
-    p.set_defaults(func=cmd_mae)
-
-    p = sub.add_parser("hold", help="follow quality: reach, steady error, orbit, crashes",
-                       description="Does the drone reach 1.3 m in front of the true head and "
-                                   "stay there? Per flight and group: time to first reach "
-                                   f"{hold.REACH_M:g} m, mean horizontal and vertical error "
-                                   f"over the last {hold.STEADY_S:g} s, orbit around the "
-                                   "subject after the reach, closest range, crash.")
-    p.add_argument("paths", **paths)
-    p.add_argument("--by", type=_group_keys, default=fl.DEFAULT_GROUP_BY, metavar="KEYS",
-                   help=f"comma-separated group keys from {','.join(fl.GROUP_KEYS)} "
-                        f"(default: {','.join(fl.DEFAULT_GROUP_BY)})")
+    p = _add_command(sub, "hold", cmd_hold, "follow quality: reach, steady error, orbit, "
+                     "crashes", "Does the drone reach 1.3 m in front of the true head and "
+                     "stay there? Per flight and group: time to first reach "
+                     f"{hold.REACH_M:g} m, mean horizontal and vertical error over the last "
+                     f"{hold.STEADY_S:g} s, orbit around the subject after the reach, closest "
+                     "range, crash.", shared=("paths", "--by"))
     p.add_argument("--json", action="store_true", help="per flight and per group, as JSON")
-    p.set_defaults(func=cmd_hold)
 
-    p = sub.add_parser("plot", help="the paper's in-field figure",
-                       description="Per scenario, horizontal distance and vertical delta of "
-                                   "the drone from the target vs time since the CNN output was "
-                                   "enabled: mean and 90 % confidence band per model.")
-    p.add_argument("paths", **paths)
+
+def _add_figure_and_comparison(sub: argparse._SubParsersAction) -> None:
+    """plot and compare: the paper's in-field figure and its paired model comparison."""
+    p = _add_command(sub, "plot", cmd_plot, "the paper's in-field figure",
+                     "Per scenario, horizontal distance and vertical delta of the drone from "
+                     "the target vs time since the CNN output was enabled: mean and 90 % "
+                     "confidence band per model.", shared=("paths",))
     p.add_argument("--out", type=_figure_path, required=True, metavar="FIG.png",
                    help="the figure: .png, .pdf or .svg")
     p.add_argument("--target", choices=("truth", "follow"), default="truth",
                    help="truth: 1.3 m in front of the true head, at eye level (the paper's); "
                         "follow: the flight stack's /follow/target (default: truth)")
-    p.add_argument("--rate", type=RATE_HZ, default=fl.PLOT_RATE_HZ, metavar="HZ",
-                   help=f"resampling grid (default: {fl.PLOT_RATE_HZ:g} Hz)")
+    p.add_argument("--rate", type=RATE_HZ, default=PLOT_RATE_HZ, metavar="HZ",
+                   help=f"resampling grid (default: {PLOT_RATE_HZ:g} Hz)")
     p.add_argument("--json", action="store_true", help="print the curves as JSON")
-    p.set_defaults(func=cmd_plot)
-
-    p = sub.add_parser("compare", help="paired comparison of two models (Wilcoxon)",
-                       description="Stateful vs stateless flights paired by scenario, subject "
-                                   "and flight index (or seed): MAE per output for each, the "
-                                   "change in %, the paired Wilcoxon signed-rank p.")
-    p.add_argument("paths", **paths)
-    p.add_argument("--models", **models)
-    p.add_argument("--window", **window)
+    p = _add_command(sub, "compare", cmd_compare, "paired comparison of two models "
+                     "(Wilcoxon)", "Stateful vs stateless flights paired by scenario, subject "
+                     "and flight index (or seed): MAE per output for each, the change in %, "
+                     "the paired Wilcoxon signed-rank p.",
+                     shared=("paths", "--models", "--window"))
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.set_defaults(func=cmd_compare)
 
-    p = sub.add_parser("export", help="resampled CSV files and/or the link as a .tlog",
-                       description="--csv: one time-aligned CSV per topic group on a common "
-                                   "grid (zero-order hold), plus perception.csv per frame and "
-                                   "events.csv; --tlog: the raw link traffic as a MAVLink "
-                                   "telemetry log for pymavlink's tools.")
+
+def _add_export(sub: argparse._SubParsersAction) -> None:
+    p = _add_command(sub, "export", cmd_export, "resampled CSV files and/or the link as a "
+                     ".tlog", "--csv: one time-aligned CSV per topic group on a common grid "
+                     "(zero-order hold), plus perception.csv per frame and events.csv; "
+                     "--tlog: the raw link traffic as a MAVLink telemetry log for pymavlink's "
+                     "tools.")
     p.add_argument("file", metavar="FILE")
     p.add_argument("--csv", type=Path, metavar="DIR", help="write the CSV files here")
     p.add_argument("--tlog", type=Path, metavar="OUT.tlog", help="write the link traffic here")
-    p.add_argument("--rate", type=RATE_HZ, default=fl.CSV_RATE_HZ, metavar="HZ",
-                   help=f"CSV grid rate (default: {fl.CSV_RATE_HZ:g} Hz)")
+    p.add_argument("--rate", type=RATE_HZ, default=CSV_RATE_HZ, metavar="HZ",
+                   help=f"CSV grid rate (default: {CSV_RATE_HZ:g} Hz)")
     p.add_argument("--json", action="store_true", help="print what was written as JSON")
-    p.set_defaults(func=cmd_export)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argtypes.OneLineParser(
+        prog=PROG, description="StateFly flight-log tools: info, prediction MAE, the "
+                               "in-field figure, the paired model comparison, exports.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _add_analyses(sub)
+    _add_figure_and_comparison(sub)
+    _add_export(sub)
     return parser
 
 
@@ -496,7 +502,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (LogError, fl.FlightlogError) as exc:
+    except (LogError, FlightlogError) as exc:
         print(f"{PROG}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -33,7 +33,11 @@ from typing import Any
 import numpy as np
 
 from sitl import scoring
-from tools import flightlog as fl
+from sitl.schemas import NS_PER_S
+from tools.flightlog import FlightlogError
+from tools.flightlog.events import Event, enable_time_ns, event_of
+from tools.flightlog.follow import position_of, resample, yaw_of
+from tools.flightlog.meta import read_meta
 from tools.logreader import FlightLog
 
 REACH_M = 0.3
@@ -70,43 +74,43 @@ class FlightHold:
         return {**asdict(self), "holds": self.holds}
 
 
-def _crashed(events: Sequence[fl.Event]) -> bool:
+def _crashed(events: Sequence[Event]) -> bool:
     return any(e.message.startswith(CRASH_PREFIXES) for e in events)
 
 
 def flight_hold(log: FlightLog, path: str = "") -> FlightHold:
     """The follow quality of one flight (FlightlogError if it has no follow to judge)."""
-    meta = fl.read_meta(log)
+    meta = read_meta(log)
     drone: list[tuple[int, list[float]]] = []
     head: list[tuple[int, list[float], float]] = []
-    events: list[fl.Event] = []
+    events: list[Event] = []
     for topic, t_ns, m in log.messages(("/truth/drone", "/truth/subject", "/events")):
         if topic == "/truth/drone":
-            drone.append((t_ns, fl.position_of(m)))
+            drone.append((t_ns, position_of(m)))
         elif topic == "/truth/subject":
-            head.append((t_ns, fl.position_of(m), fl.yaw_of(m)))
+            head.append((t_ns, position_of(m), yaw_of(m)))
         else:
-            events.append(fl.event_of(t_ns, m))
+            events.append(event_of(t_ns, m))
     events.sort(key=lambda e: e.t_ns)
-    enabled_ns = fl.enable_time_ns(events, meta)
+    enabled_ns = enable_time_ns(events, meta)
     name = path or "the log"
     if enabled_ns is None:
-        raise fl.FlightlogError(f"{name}: no CNN enable time: not a follow flight")
+        raise FlightlogError(f"{name}: no CNN enable time: not a follow flight")
     drone.sort(key=lambda s: s[0])
     head = sorted((h for h in head if h[0] >= enabled_ns), key=lambda s: s[0])
     if len(drone) < 2 or not head:
-        raise fl.FlightlogError(f"{name}: no /truth/drone or /truth/subject after t = 0")
+        raise FlightlogError(f"{name}: no /truth/drone or /truth/subject after t = 0")
     head_ns = np.array([h[0] for h in head], dtype=np.int64)
     head_xyz = np.array([h[1] for h in head], dtype=float)
     target = scoring.true_target(head_xyz, np.array([h[2] for h in head]),
                                  scoring.follow_distance_m(meta.metadata))
-    at = fl.resample(np.array([d[0] for d in drone], dtype=np.int64),
+    at = resample(np.array([d[0] for d in drone], dtype=np.int64),
                      np.array([d[1] for d in drone], dtype=float), head_ns)
     keep = ~np.isnan(at[:, 0])
     if not keep.any():
-        raise fl.FlightlogError(f"{name}: the drone's and the head's samples do not overlap")
+        raise FlightlogError(f"{name}: the drone's and the head's samples do not overlap")
     head_ns, head_xyz, target, at = head_ns[keep], head_xyz[keep], target[keep], at[keep]
-    t_s = (head_ns - enabled_ns) / fl.NS_PER_S
+    t_s = (head_ns - enabled_ns) / NS_PER_S
     horizontal, vertical = scoring.follow_errors(at, target)
     vertical = np.abs(vertical)
     steady = t_s >= t_s[-1] - STEADY_S
@@ -147,7 +151,7 @@ class GroupHold:
 
 
 def group_hold(flights: Sequence[FlightHold], by: Sequence[str]) -> list[GroupHold]:
-    """``flights`` grouped by the keys ``by`` (from ``tools.flightlog.GROUP_KEYS``)."""
+    """``flights`` grouped by the keys ``by`` (from ``tools.flightlog.meta.GROUP_KEYS``)."""
     members: dict[tuple, list[FlightHold]] = defaultdict(list)
     for f in flights:
         members[tuple(getattr(f, k) for k in by)].append(f)

@@ -1,0 +1,59 @@
+"""``flightlog info``: what one log holds (topics, counts, time spans), its metadata and
+events, in one pass over the messages."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from sitl.schemas import NS_PER_S
+from tools.flightlog.events import Event, enable_time_ns, event_of
+from tools.flightlog.meta import FlightMeta, read_meta
+from tools.logreader import FlightLog, LogSummary
+
+
+@dataclass(frozen=True)
+class TopicInfo:
+    topic: str
+    schema: str
+    messages: int
+    first_ns: int | None
+    last_ns: int | None
+
+    @property
+    def rate_hz(self) -> float | None:
+        """Mean message rate between the first and the last message."""
+        if self.messages < 2 or self.last_ns == self.first_ns:
+            return None
+        return (self.messages - 1) * NS_PER_S / (self.last_ns - self.first_ns)
+
+
+@dataclass(frozen=True)
+class LogInfo:
+    meta: FlightMeta
+    summary: LogSummary
+    topics: list[TopicInfo]
+    events: list[Event]
+    enabled_ns: int | None  # when the CNN output was enabled (see enable_time_ns)
+
+    @property
+    def duration_s(self) -> float:
+        s = self.summary
+        return 0.0 if s.start_ns is None else (s.end_ns - s.start_ns) / NS_PER_S
+
+
+def log_info(log: FlightLog) -> LogInfo:
+    """Topics (counts, time spans), metadata, events; one pass over the messages."""
+    meta = read_meta(log)
+    summary = log.summary()
+    first: dict[str, int] = {}
+    last: dict[str, int] = {}
+    events: list[Event] = []
+    for topic, t_ns, message in log.messages():
+        first[topic] = min(first.get(topic, t_ns), t_ns)
+        last[topic] = max(last.get(topic, t_ns), t_ns)
+        if topic == "/events":
+            events.append(event_of(t_ns, message))
+    events.sort(key=lambda e: e.t_ns)
+    topics = [TopicInfo(name, t.schema_name, t.message_count, first.get(name), last.get(name))
+              for name, t in summary.topics.items()]
+    return LogInfo(meta, summary, topics, events, enable_time_ns(events, meta))
