@@ -182,6 +182,8 @@ def cmd_info(args: argparse.Namespace) -> int:
             "topics": [{"topic": t.topic, "schema": t.schema, "messages": t.messages,
                         "first_ns": t.first_ns, "last_ns": t.last_ns, "rate_hz": t.rate_hz}
                        for t in info.topics],
+            "phases": [{"t_ns": p.t_ns, "phase": p.phase, "detail": p.detail}
+                       for p in info.phases],
             "events": [{"t_ns": e.t_ns, "level": e.level, "name": e.name,
                         "message": e.message} for e in info.events]})
         return 0
@@ -211,6 +213,10 @@ def cmd_info(args: argparse.Namespace) -> int:
     for t in info.topics:
         print(f"{t.topic:<{width}}  {t.schema:<{schema_width}}  {t.messages:>8,}  "
               f"{_num(t.rate_hz, '8.1f'):>8}")
+    if info.phases:  # older logs have none
+        print(f"\nmission phases ({len(info.phases)}):")
+        for p in info.phases:
+            print(f"  {p.t_ns / 1e9:8.3f} s  {p.phase:<9}  {p.detail}")
     print(f"\nevents ({len(info.events)}):")
     for e in info.events:
         print(f"  {e.t_ns / 1e9:8.3f} s  {e.level:<7}  {e.name:<6}  {e.message}")

@@ -14,7 +14,8 @@ CNN output was enabled. Per flight:
   first reach, in degrees (a drone that circles the person shows it; 0 if never reached).
 * ``min_range_m``: the smallest 3-D distance from the drone to the head after t = 0.
 * ``crashed``: the world logged a crash (tipped over, or hit a wall, the ceiling or the
-  person).
+  person): a ``crashed`` mission phase, or in older logs its /events line
+  (:class:`tools.flightlog.events.Timeline`).
 * ``holds``: not crashed and steady errors within :data:`HOLD_HORIZONTAL_M` (0.3 m) and
   :data:`HOLD_VERTICAL_M` (0.2 m), the station-keeping criterion of issue 12.
 
@@ -35,7 +36,7 @@ import numpy as np
 from sitl import scoring
 from sitl.schemas import NS_PER_S
 from tools.flightlog import FlightlogError
-from tools.flightlog.events import Event, enable_time_ns, event_of
+from tools.flightlog.events import TIMELINE_TOPICS, Timeline
 from tools.flightlog.follow import position_of, resample, yaw_of
 from tools.flightlog.meta import read_meta
 from tools.logreader import FlightLog
@@ -44,8 +45,6 @@ REACH_M = 0.3
 STEADY_S = 3.0
 HOLD_HORIZONTAL_M = 0.3
 HOLD_VERTICAL_M = 0.2
-#: /events messages that mean the world saw a crash (sitl/world.py's wording).
-CRASH_PREFIXES = ("world: the drone", "crash:")
 
 
 @dataclass(frozen=True)
@@ -74,25 +73,20 @@ class FlightHold:
         return {**asdict(self), "holds": self.holds}
 
 
-def _crashed(events: Sequence[Event]) -> bool:
-    return any(e.message.startswith(CRASH_PREFIXES) for e in events)
-
-
 def flight_hold(log: FlightLog, path: str = "") -> FlightHold:
     """The follow quality of one flight (FlightlogError if it has no follow to judge)."""
     meta = read_meta(log)
     drone: list[tuple[int, list[float]]] = []
     head: list[tuple[int, list[float], float]] = []
-    events: list[Event] = []
-    for topic, t_ns, m in log.messages(("/truth/drone", "/truth/subject", "/events")):
+    timeline = Timeline()
+    for topic, t_ns, m in log.messages(("/truth/drone", "/truth/subject", *TIMELINE_TOPICS)):
         if topic == "/truth/drone":
             drone.append((t_ns, position_of(m)))
         elif topic == "/truth/subject":
             head.append((t_ns, position_of(m), yaw_of(m)))
         else:
-            events.append(event_of(t_ns, m))
-    events.sort(key=lambda e: e.t_ns)
-    enabled_ns = enable_time_ns(events, meta)
+            timeline.add(topic, t_ns, m)
+    enabled_ns = timeline.enable_ns(meta)
     name = path or "the log"
     if enabled_ns is None:
         raise FlightlogError(f"{name}: no CNN enable time: not a follow flight")
@@ -127,7 +121,7 @@ def flight_hold(log: FlightLog, path: str = "") -> FlightHold:
         steady_horizontal_m=float(horizontal[steady].mean()),
         steady_vertical_m=float(vertical[steady].mean()),
         orbit_deg=orbit, min_range_m=float(np.min(np.linalg.norm(at - head_xyz, axis=1))),
-        crashed=_crashed(events))
+        crashed=timeline.crashed)
 
 
 @dataclass(frozen=True)

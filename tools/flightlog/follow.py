@@ -27,7 +27,7 @@ import numpy as np
 from sitl import scoring
 from sitl.schemas import NS_PER_S
 from tools.flightlog import FlightlogError
-from tools.flightlog.events import Event, enable_time_ns, event_of
+from tools.flightlog.events import TIMELINE_TOPICS, Timeline
 from tools.flightlog.meta import FlightMeta
 from tools.logreader import FlightLog
 
@@ -66,17 +66,16 @@ def read_follow(log: FlightLog, meta: FlightMeta,
     target_topic = "/truth/subject" if target == "truth" else "/follow/target"
     drone: list[tuple[int, list[float]]] = []
     goal: list[tuple[int, list[float], float]] = []  # time, position, yaw
-    events: list[Event] = []
-    for topic, t_ns, m in log.messages(("/truth/drone", target_topic, "/events")):
+    timeline = Timeline()
+    for topic, t_ns, m in log.messages(("/truth/drone", target_topic, *TIMELINE_TOPICS)):
         if topic == "/truth/drone":
             drone.append((t_ns, position_of(m)))
         elif topic == target_topic:
             goal.append((t_ns, position_of(m), yaw_of(m) if target == "truth" else 0.0))
         else:
-            events.append(event_of(t_ns, m))
+            timeline.add(topic, t_ns, m)
     drone.sort(key=lambda s: s[0])
     goal.sort(key=lambda s: s[0])
-    events.sort(key=lambda e: e.t_ns)
     goal_xyz = np.array([s[1] for s in goal], dtype=float).reshape(-1, 3)
     if target == "truth":
         goal_xyz = scoring.true_target(goal_xyz, np.array([s[2] for s in goal]),
@@ -85,7 +84,7 @@ def read_follow(log: FlightLog, meta: FlightMeta,
         np.array([s[0] for s in drone], dtype=np.int64),
         np.array([s[1] for s in drone], dtype=float).reshape(-1, 3),
         np.array([s[0] for s in goal], dtype=np.int64), goal_xyz,
-        enable_time_ns(events, meta))
+        timeline.enable_ns(meta))
 
 
 def resample(t_ns: np.ndarray, values: np.ndarray, grid_ns: np.ndarray,

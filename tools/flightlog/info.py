@@ -1,12 +1,12 @@
-"""``flightlog info``: what one log holds (topics, counts, time spans), its metadata and
-events, in one pass over the messages."""
+"""``flightlog info``: what one log holds (topics, counts, time spans), its metadata,
+mission phases and events, in one pass over the messages."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 from sitl.schemas import NS_PER_S
-from tools.flightlog.events import Event, enable_time_ns, event_of
+from tools.flightlog.events import TIMELINE_TOPICS, Event, Phase, Timeline
 from tools.flightlog.meta import FlightMeta, read_meta
 from tools.logreader import FlightLog, LogSummary
 
@@ -33,7 +33,8 @@ class LogInfo:
     summary: LogSummary
     topics: list[TopicInfo]
     events: list[Event]
-    enabled_ns: int | None  # when the CNN output was enabled (see enable_time_ns)
+    phases: list[Phase]     # /mission/phase changes, in log order (none in older logs)
+    enabled_ns: int | None  # when the CNN output was enabled (Timeline.enable_ns)
 
     @property
     def duration_s(self) -> float:
@@ -47,13 +48,13 @@ def log_info(log: FlightLog) -> LogInfo:
     summary = log.summary()
     first: dict[str, int] = {}
     last: dict[str, int] = {}
-    events: list[Event] = []
+    timeline = Timeline()
     for topic, t_ns, message in log.messages():
         first[topic] = min(first.get(topic, t_ns), t_ns)
         last[topic] = max(last.get(topic, t_ns), t_ns)
-        if topic == "/events":
-            events.append(event_of(t_ns, message))
-    events.sort(key=lambda e: e.t_ns)
+        if topic in TIMELINE_TOPICS:
+            timeline.add(topic, t_ns, message)
     topics = [TopicInfo(name, t.schema_name, t.message_count, first.get(name), last.get(name))
               for name, t in summary.topics.items()]
-    return LogInfo(meta, summary, topics, events, enable_time_ns(events, meta))
+    return LogInfo(meta, summary, topics, timeline.events, timeline.phases,
+                   timeline.enable_ns(meta))

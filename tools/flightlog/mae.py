@@ -28,7 +28,7 @@ import numpy as np
 from perception.data import OUTPUTS
 from sitl import scoring
 from tools.flightlog import FlightlogError
-from tools.flightlog.events import Event, enable_time_ns, event_of
+from tools.flightlog.events import TIMELINE_TOPICS, Timeline
 from tools.flightlog.meta import FlightMeta, check_group_keys, read_meta
 from tools.logreader import FlightLog
 
@@ -62,17 +62,17 @@ def _pose(message: Mapping[str, Any]) -> list[float]:
     return [math.nan if message.get(k) is None else float(message[k]) for k in OUTPUTS]
 
 
-def read_poses(log: FlightLog, events: list[Event] | None = None) -> PoseSeries:
-    """``/perception/prediction`` and ``/perception/truth`` of a log; ``events``, if
-    given, collects the ``/events`` lines of the same pass."""
+def read_poses(log: FlightLog, timeline: Timeline | None = None) -> PoseSeries:
+    """``/perception/prediction`` and ``/perception/truth`` of a log; ``timeline``, if
+    given, collects the phases and events of the same pass."""
     predictions: list[tuple[int, int, list[float], bool]] = []
     truths: dict[int, list[float]] = {}
     topics = ["/perception/prediction", "/perception/truth"]
-    if events is not None:
-        topics.append("/events")
+    if timeline is not None:
+        topics += TIMELINE_TOPICS
     for topic, t_ns, m in log.messages(topics):
-        if topic == "/events":
-            events.append(event_of(t_ns, m))
+        if topic in TIMELINE_TOPICS:
+            timeline.add(topic, t_ns, m)
             continue
         pose = _pose(m)
         if topic == "/perception/truth":
@@ -114,9 +114,9 @@ def flight_mae(log: FlightLog, window: str = DEFAULT_WINDOW) -> FlightMae:
     if window == "whole":
         poses = read_poses(log)
     else:
-        events: list[Event] = []
-        everything = read_poses(log, events=events)
-        enabled = enable_time_ns(sorted(events, key=lambda e: e.t_ns), meta)
+        timeline = Timeline()
+        everything = read_poses(log, timeline)
+        enabled = timeline.enable_ns(meta)
         keep = (np.ones(len(everything.capture_ns), bool) if enabled is None
                 else everything.capture_ns >= enabled)
         keep_truth = (np.ones(len(everything.truth_capture_ns), bool) if enabled is None
