@@ -52,13 +52,21 @@ import torch
 from perception import models as models_module
 from perception import quantize as quantize_module
 from perception.evaluate import ModelFileError, load_model
+from perception.model_names import ARCHITECTURE
 from perception.models import IMAGE_SHAPE, Frontnet
-from perception.quantize import INT8_FILE, QUANT_ENGINE, load_int8, quiet_deprecation, use_engine
+from perception.quantize import (
+    INT8_FILE,
+    QUANT_ENGINE,
+    load_int8,
+    quiet_deprecation,
+    use_engine,
+)
 from perception.weights import SHIPPED, shipped_dir
 
 FLOAT_FILE = "model.pt"
-ALIASES = {"stateful": "mlp"}
-"""Other names of shipped models: the node's ``--model stateful`` is the MLP fusion."""
+ALIASES = {flight: arch for flight, arch in ARCHITECTURE.items() if flight != arch}
+"""Other names of shipped models (:mod:`perception.model_names`): the node's ``--model
+stateful`` is the MLP fusion."""
 WARMUP_CALLS = 3
 WINDOW_SHAPE = IMAGE_SHAPE[1:]
 """Rows, columns of the window the runtime takes: the CNN's 96 x 160."""

@@ -27,6 +27,7 @@ from tqdm import tqdm
 
 from link import argtypes
 from perception.data import OUTPUTS
+from perception.model_names import BASELINE, NEW
 from tools import hold
 from tools.flightlog import FlightlogError
 from tools.flightlog.compare import compare
@@ -42,9 +43,7 @@ from tools.flightlog.follow import (
 )
 from tools.flightlog.info import log_info
 from tools.flightlog.mae import (
-    BASELINE_MODEL,
     DEFAULT_WINDOW,
-    NEW_MODEL,
     WINDOWS,
     FlightMae,
     GroupMae,
@@ -412,9 +411,9 @@ def _shared_options() -> dict[str, dict[str, Any]]:
         "--by": {"type": _group_keys, "default": DEFAULT_GROUP_BY, "metavar": "KEYS",
                  "help": f"comma-separated group keys from {','.join(GROUP_KEYS)} "
                          f"(default: {','.join(DEFAULT_GROUP_BY)})"},
-        "--models": {"type": _models, "default": (BASELINE_MODEL, NEW_MODEL),
+        "--models": {"type": _models, "default": (BASELINE, NEW),
                      "metavar": "BASE,NEW", "help": "the two models compared "
-                     f"(default: {BASELINE_MODEL},{NEW_MODEL})"},
+                     f"(default: {BASELINE},{NEW})"},
         "--window": {"choices": WINDOWS, "default": DEFAULT_WINDOW,
                      "help": "experiment: frames from the CNN enable on, as the paper scores "
                              "its flights (default); whole: every frame, the hover before it "

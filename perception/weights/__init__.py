@@ -28,9 +28,11 @@ from importlib import resources
 from pathlib import Path
 
 from perception.evaluate import ModelFileError, load_model
+from perception.model_names import ARCHITECTURE, STATEFUL, STATELESS
 from perception.models import Frontnet
 
-SHIPPED = ("stateless", "mlp")
+#: Folder names of the shipped weights: the architectures of the two shipped flight models.
+SHIPPED = (ARCHITECTURE[STATELESS], ARCHITECTURE[STATEFUL])
 
 
 def shipped_dir(name: str) -> Path:

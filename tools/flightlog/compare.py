@@ -17,8 +17,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from perception.data import OUTPUTS
+from perception.model_names import BASELINE, NEW
 from tools.flightlog import FlightlogError
-from tools.flightlog.mae import BASELINE_MODEL, NEW_MODEL, FlightMae, change_pct
+from tools.flightlog.mae import FlightMae, change_pct
 
 
 @dataclass(frozen=True)
@@ -59,8 +60,8 @@ class Comparison:
                 f"{self.min_p:.3g}: p < 0.05 cannot be reached (needs at least 6 pairs)")
 
 
-def pair_flights(flights: Sequence[FlightMae], baseline: str = BASELINE_MODEL,
-                 new: str = NEW_MODEL) -> tuple[list[Pair], list[FlightMae]]:
+def pair_flights(flights: Sequence[FlightMae], baseline: str = BASELINE,
+                 new: str = NEW) -> tuple[list[Pair], list[FlightMae]]:
     """Pairs of (baseline, new) flights by (scenario, subject, index); the rest of the
     two models' flights are unpaired. Two flights of one model with one key: error."""
     slots: dict[tuple[str, str, int], dict[str, FlightMae]] = defaultdict(dict)
@@ -88,8 +89,8 @@ def pair_flights(flights: Sequence[FlightMae], baseline: str = BASELINE_MODEL,
     return pairs, unpaired
 
 
-def compare(flights: Sequence[FlightMae], baseline: str = BASELINE_MODEL,
-            new: str = NEW_MODEL) -> Comparison:
+def compare(flights: Sequence[FlightMae], baseline: str = BASELINE,
+            new: str = NEW) -> Comparison:
     """Paired comparison of ``new`` against ``baseline`` (module docstring)."""
     from scipy.stats import wilcoxon  # scipy.stats costs ~0.9 s to import: only here
 

@@ -11,9 +11,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
+from perception.model_names import BASELINE, NEW
 from tools.flightlog import FlightlogError
 from tools.flightlog.follow import CONFIDENCE, FollowCurves
-from tools.flightlog.mae import BASELINE_MODEL, NEW_MODEL
 
 FIGURE_SIZE_IN = (11.0, 7.0)
 FIGURE_DPI = 100
@@ -27,7 +27,7 @@ def render_figure(curves: Sequence[FollowCurves], out: Path, target: str) -> Non
 
     scenarios = list(dict.fromkeys(c.scenario for c in curves))
     models = sorted({c.model for c in curves})
-    palette = {BASELINE_MODEL: "tab:orange", NEW_MODEL: "tab:blue"}
+    palette = {BASELINE: "tab:orange", NEW: "tab:blue"}
     spare = iter(["tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:gray"])
     colours = {m: palette.get(m) or next(spare, "black") for m in models}
     fig = Figure(figsize=FIGURE_SIZE_IN, dpi=FIGURE_DPI)

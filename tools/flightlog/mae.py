@@ -26,15 +26,13 @@ from typing import Any
 import numpy as np
 
 from perception.data import OUTPUTS
+from perception.model_names import BASELINE, NEW
 from sitl import scoring
 from tools.flightlog import FlightlogError
 from tools.flightlog.events import TIMELINE_TOPICS, Timeline
 from tools.flightlog.meta import FlightMeta, check_group_keys, read_meta
 from tools.logreader import FlightLog
 
-#: The paper's two models: the relative change is new against baseline.
-BASELINE_MODEL = "stateless"
-NEW_MODEL = "stateful"
 WINDOWS = ("experiment", "whole")
 DEFAULT_WINDOW = "experiment"
 
@@ -169,8 +167,8 @@ class ModelChange:
     change_pct: dict[str, float | None]
 
 
-def model_changes(groups: Sequence[GroupMae], baseline: str = BASELINE_MODEL,
-                  new: str = NEW_MODEL) -> list[ModelChange]:
+def model_changes(groups: Sequence[GroupMae], baseline: str = BASELINE,
+                  new: str = NEW) -> list[ModelChange]:
     """For every context (the group keys other than ``model``) with both models; none
     when the groups are not by model."""
     if not all("model" in g.key for g in groups):

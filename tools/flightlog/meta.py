@@ -31,7 +31,7 @@ class FlightMeta:
     scenario: str            # scenario name
     behaviour: str | None    # subject behaviour: stand, kneel, ...
     subject: str             # subject id as logged ("1".."3")
-    model: str               # "stateful", "stateless", "oracle", a path, ...
+    model: str               # a flight model (perception.model_names), or a file's stem
     seed: int | None
     flight: int | None       # index within its campaign group, when logged
     cnn_enable_s: float | None  # planned moment the CNN output is enabled (s)
