@@ -26,7 +26,6 @@ import numpy as np
 from tqdm import tqdm
 
 from link import argtypes
-from perception.data import OUTPUTS
 from perception.model_names import BASELINE, NEW
 from tools import hold
 from tools.flightlog import FlightlogError
@@ -46,9 +45,6 @@ from tools.flightlog.mae import (
     DEFAULT_WINDOW,
     WINDOWS,
     FlightMae,
-    GroupMae,
-    Mae,
-    ModelChange,
     flight_mae,
     group_mae,
     model_changes,
@@ -62,11 +58,11 @@ from tools.flightlog.meta import (
     read_meta,
     recovery_note,
 )
+from tools.flightlog.text import format_comparison, format_mae_table
 from tools.flightlog.tlog import export_tlog
 from tools.logreader import FlightLog, LogError, open_log
 
 PROG = "flightlog"
-UNITS = {"x": "m", "y": "m", "z": "m", "phi": "rad"}
 
 T = TypeVar("T")
 
@@ -140,10 +136,6 @@ def _print_json(obj: Any) -> None:
 
 def _num(x: float | None, fmt: str = ".3f") -> str:
     return "-" if x is None or not math.isfinite(x) else format(x, fmt)
-
-
-def _pct(x: float | None) -> str:
-    return "n/a" if x is None else f"{x:+.0f} %"
 
 
 def _meta_dict(meta: FlightMeta) -> dict[str, Any]:
@@ -230,40 +222,6 @@ def _flight_row(f: FlightMae) -> dict[str, Any]:
             "invalid": f.invalid, "predictions": f.predictions}
 
 
-def format_mae_table(flights: Sequence[FlightMae], groups: Sequence[GroupMae],
-                     changes: Sequence[ModelChange], by: Sequence[str]) -> str:
-    """The per-flight table, the grouped table and the paper-style change lines."""
-    head = f"{'x [m]':>7} {'y [m]':>7} {'z [m]':>7} {'phi [rad]':>9}"
-
-    def values(mae: Mae | None) -> str:
-        if mae is None:
-            return f"{'-':>7} {'-':>7} {'-':>7} {'-':>9}"
-        return f"{mae['x']:7.3f} {mae['y']:7.3f} {mae['z']:7.3f} {mae['phi']:9.3f}"
-
-    name_width = max([len(str(f.meta.path)) for f in flights] + [6])
-    lines = ["MAE per flight (predictions matched to the truth by capture time)",
-             f"{'flight':<{name_width}} {'model':<10} {'scenario':<9} {'subj':>4} "
-             f"{'n':>6} {'unmat':>5} {'inval':>5} {head}"]
-    for f in flights:
-        m = f.meta
-        lines.append(f"{str(m.path):<{name_width}} {m.model:<10} {m.scenario:<9} "
-                     f"{m.subject:>4} {f.n:>6} {f.unmatched:>5} {f.invalid:>5} {values(f.mae)}")
-    widths = [max([len(g.key[k]) for g in groups] + [len(k)]) for k in by]
-    key_head = " ".join(f"{k:<{w}}" for k, w in zip(by, widths))
-    lines += ["", f"MAE by {', '.join(by)} (pooled over the matched predictions)",
-              f"{key_head} {'flights':>7} {'n':>7} {head}"]
-    for g in groups:
-        key = " ".join(f"{g.key[k]:<{w}}" for k, w in zip(by, widths))
-        lines.append(f"{key} {g.flights:>7} {g.n:>7} {values(g.mae)}")
-    for c in changes:
-        where = ", ".join(f"{k} {v}" for k, v in c.context.items())
-        parts = [f"{o} {c.baseline.mae[o]:.2f} → {c.new.mae[o]:.2f} {UNITS[o]} "
-                 f"({_pct(c.change_pct[o])})" for o in OUTPUTS]
-        lines += ["", f"{where + ': ' if where else ''}MAE {c.baseline.key['model']} → "
-                      f"{c.new.key['model']}: " + ", ".join(parts)]
-    return "\n".join(lines)
-
-
 def cmd_mae(args: argparse.Namespace) -> int:
     flights = _each_log(args.paths, lambda log: flight_mae(log, args.window))
     groups = group_mae(flights, args.by)
@@ -314,17 +272,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
                        result.new: str(p.new.meta.path)} for p in result.pairs],
             "unpaired": [str(f.meta.path) for f in result.unpaired]})
         return 0
-    print(f"{result.baseline} → {result.new}: {len(result.pairs)} pairs by (scenario, subject, "
-          f"flight); mean of the per-flight MAE; paired Wilcoxon signed-rank, two-sided")
-    print(f"{'output':<10} {result.baseline:>10} {result.new:>10} {'change':>8} {'p':>8}")
-    for o, c in result.outputs.items():
-        print(f"{o + ' [' + UNITS[o] + ']':<10} {c.baseline_mae:10.3f} {c.new_mae:10.3f} "
-              f"{_pct(c.change_pct):>8} {c.p:8.4f}")
-    if result.note:
-        print(f"note: {result.note}")
-    if result.unpaired:
-        print(f"unpaired ({len(result.unpaired)}): "
-              + ", ".join(str(f.meta.path) for f in result.unpaired))
+    print(format_comparison(result))
     return 0
 
 

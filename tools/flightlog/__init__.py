@@ -5,10 +5,12 @@ groups of flights, the paper's in-field figure, the paired model comparison, exp
 One module per job:
 
 =========================  ==========================================================
-:mod:`.meta`               the flight's metadata, finding logs, ``flightlog info``
+:mod:`.meta`               the flight's metadata, finding logs
+:mod:`.info`               what one log holds (``flightlog info``)
 :mod:`.events`             /events and /mission/phase: the CNN enable, crashes
 :mod:`.mae`                predictions against the truth, per flight and grouped
 :mod:`.compare`            the paired model comparison (Wilcoxon signed-rank)
+:mod:`.text`               the text tables of mae and compare
 :mod:`.follow`             drone against target over time: the figure's curves
 :mod:`.figure`             drawing the in-field figure
 :mod:`.csvexport`          time-aligned CSV files
