@@ -36,7 +36,7 @@ from tools.logreader import FlightLog
 WINDOWS = ("experiment", "whole")
 DEFAULT_WINDOW = "experiment"
 
-Mae = dict[str, float]
+Mae = scoring.PerAxis  # x, y, z (m), phi (rad)
 
 
 @dataclass(frozen=True)
