@@ -2,7 +2,7 @@
 (``flightlog hold``, issue 12).
 
 A flight is judged by what the drone does, against the paper's target: 1.3 m in front of
-the *true* head along its true facing, at eye level (``tools.flightlog.true_target``), not
+the *true* head along its true facing, at eye level (``sitl.scoring.true_target``), not
 the flight stack's own ``/follow/target``. Times are seconds after t = 0, the moment the
 CNN output was enabled. Per flight:
 
@@ -14,7 +14,8 @@ CNN output was enabled. Per flight:
   first reach, in degrees (a drone that circles the person shows it; 0 if never reached).
 * ``min_range_m``: the smallest 3-D distance from the drone to the head after t = 0.
 * ``crashed``: the world logged a crash (tipped over, or hit a wall, the ceiling or the
-  person).
+  person): a ``crashed`` mission phase, or in older logs its /events line
+  (:class:`tools.flightlog.events.Timeline`).
 * ``holds``: not crashed and steady errors within :data:`HOLD_HORIZONTAL_M` (0.3 m) and
   :data:`HOLD_VERTICAL_M` (0.2 m), the station-keeping criterion of issue 12.
 
@@ -32,15 +33,18 @@ from typing import Any
 
 import numpy as np
 
-from tools import flightlog as fl
+from sitl import scoring
+from sitl.schemas import NS_PER_S
+from tools.flightlog import FlightlogError
+from tools.flightlog.events import TIMELINE_TOPICS, Timeline
+from tools.flightlog.follow import position_of, resample, yaw_of
+from tools.flightlog.meta import read_meta
 from tools.logreader import FlightLog
 
 REACH_M = 0.3
 STEADY_S = 3.0
 HOLD_HORIZONTAL_M = 0.3
 HOLD_VERTICAL_M = 0.2
-#: /events messages that mean the world saw a crash (sitl/world.py's wording).
-CRASH_PREFIXES = ("world: the drone", "crash:")
 
 
 @dataclass(frozen=True)
@@ -69,44 +73,40 @@ class FlightHold:
         return {**asdict(self), "holds": self.holds}
 
 
-def _crashed(events: Sequence[fl.Event]) -> bool:
-    return any(e.message.startswith(CRASH_PREFIXES) for e in events)
-
-
 def flight_hold(log: FlightLog, path: str = "") -> FlightHold:
     """The follow quality of one flight (FlightlogError if it has no follow to judge)."""
-    meta = fl.read_meta(log)
+    meta = read_meta(log)
     drone: list[tuple[int, list[float]]] = []
     head: list[tuple[int, list[float], float]] = []
-    events: list[fl.Event] = []
-    for topic, t_ns, m in log.messages(("/truth/drone", "/truth/subject", "/events")):
+    timeline = Timeline()
+    for topic, t_ns, m in log.messages(("/truth/drone", "/truth/subject", *TIMELINE_TOPICS)):
         if topic == "/truth/drone":
-            drone.append((t_ns, fl.position_of(m)))
+            drone.append((t_ns, position_of(m)))
         elif topic == "/truth/subject":
-            head.append((t_ns, fl.position_of(m), fl.yaw_of(m)))
+            head.append((t_ns, position_of(m), yaw_of(m)))
         else:
-            events.append(fl.event_of(t_ns, m))
-    events.sort(key=lambda e: e.t_ns)
-    enabled_ns = fl.enable_time_ns(events, meta)
+            timeline.add(topic, t_ns, m)
+    enabled_ns = timeline.enable_ns(meta)
     name = path or "the log"
     if enabled_ns is None:
-        raise fl.FlightlogError(f"{name}: no CNN enable time: not a follow flight")
+        raise FlightlogError(f"{name}: no CNN enable time: not a follow flight")
     drone.sort(key=lambda s: s[0])
     head = sorted((h for h in head if h[0] >= enabled_ns), key=lambda s: s[0])
     if len(drone) < 2 or not head:
-        raise fl.FlightlogError(f"{name}: no /truth/drone or /truth/subject after t = 0")
+        raise FlightlogError(f"{name}: no /truth/drone or /truth/subject after t = 0")
     head_ns = np.array([h[0] for h in head], dtype=np.int64)
     head_xyz = np.array([h[1] for h in head], dtype=float)
-    target = np.array([fl.true_target(h[1], h[2], fl.follow_distance_m(meta)) for h in head])
-    at = fl.resample(np.array([d[0] for d in drone], dtype=np.int64),
+    target = scoring.true_target(head_xyz, np.array([h[2] for h in head]),
+                                 scoring.follow_distance_m(meta.metadata))
+    at = resample(np.array([d[0] for d in drone], dtype=np.int64),
                      np.array([d[1] for d in drone], dtype=float), head_ns)
     keep = ~np.isnan(at[:, 0])
     if not keep.any():
-        raise fl.FlightlogError(f"{name}: the drone's and the head's samples do not overlap")
+        raise FlightlogError(f"{name}: the drone's and the head's samples do not overlap")
     head_ns, head_xyz, target, at = head_ns[keep], head_xyz[keep], target[keep], at[keep]
-    t_s = (head_ns - enabled_ns) / fl.NS_PER_S
-    horizontal = np.hypot(*(at[:, :2] - target[:, :2]).T)
-    vertical = np.abs(at[:, 2] - target[:, 2])
+    t_s = (head_ns - enabled_ns) / NS_PER_S
+    horizontal, vertical = scoring.follow_errors(at, target)
+    vertical = np.abs(vertical)
     steady = t_s >= t_s[-1] - STEADY_S
     reached = np.flatnonzero(horizontal <= REACH_M)
     orbit = 0.0
@@ -121,7 +121,7 @@ def flight_hold(log: FlightLog, path: str = "") -> FlightHold:
         steady_horizontal_m=float(horizontal[steady].mean()),
         steady_vertical_m=float(vertical[steady].mean()),
         orbit_deg=orbit, min_range_m=float(np.min(np.linalg.norm(at - head_xyz, axis=1))),
-        crashed=_crashed(events))
+        crashed=timeline.crashed)
 
 
 @dataclass(frozen=True)
@@ -145,7 +145,7 @@ class GroupHold:
 
 
 def group_hold(flights: Sequence[FlightHold], by: Sequence[str]) -> list[GroupHold]:
-    """``flights`` grouped by the keys ``by`` (from ``tools.flightlog.GROUP_KEYS``)."""
+    """``flights`` grouped by the keys ``by`` (from ``tools.flightlog.meta.GROUP_KEYS``)."""
     members: dict[tuple, list[FlightHold]] = defaultdict(list)
     for f in flights:
         members[tuple(getattr(f, k) for k in by)].append(f)
