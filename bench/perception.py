@@ -35,7 +35,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from perception.evaluate import load_model
+from perception.model_file import load_model
 from perception.models import IMAGE_SHAPE
 from perception.runtime import load_runtime, resolve_model
 from perception.weights import SHIPPED

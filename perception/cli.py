@@ -176,7 +176,8 @@ def cmd_eval(args: argparse.Namespace) -> int:
     import torch
 
     from perception.data import open_dataset
-    from perception.evaluate import evaluate, load_model
+    from perception.evaluate import evaluate
+    from perception.model_file import load_model
     from perception.runtime import resolve_model
 
     torch.set_num_threads(args.threads)
@@ -287,7 +288,7 @@ def _user_errors() -> tuple[type[Exception], ...]:
         return ()
     from perception.compare import CompareError
     from perception.data import DataError
-    from perception.evaluate import ModelFileError
+    from perception.model_file import ModelFileError
     from perception.train import RunError
 
     return CompareError, DataError, ModelFileError, RunError

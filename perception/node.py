@@ -157,7 +157,7 @@ class Gap8App:
 
 def load(config: ch.NodeConfig, cache: dict | None = None) -> Runtime:
     """The runtime for ``config`` (kept in ``cache`` across flights)."""
-    from perception.evaluate import ModelFileError
+    from perception.model_file import ModelFileError
     from perception.runtime import load_runtime
 
     key = (config.model, config.int8)

@@ -72,8 +72,12 @@ from tqdm import tqdm
 
 from perception.augment import central_batch
 from perception.data import OUTPUTS, Dataset, sha256_file
-from perception.evaluate import (ModelFileError, evaluate, load_model, model_identity,
-                                 read_model_file)
+from perception.model_file import (
+    ModelFileError,
+    load_model,
+    model_identity,
+    read_model_file,
+)
 from perception.models import Frontnet, build_model
 
 INT8_FORMAT = "statefly-frontnet-int8/1"
@@ -255,6 +259,10 @@ def quantize_run(config: QuantizeConfig, dataset: Dataset, *, command: list[str]
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
     save_int8(int8, out / INT8_FILE)
+    # The offline evaluation (and the scoring it shares with the flights) is not the
+    # node's: imported here, so that serving an int8 model loads none of it.
+    from perception.evaluate import evaluate
+
     float_metrics = _summary(evaluate(model, dataset, "test"))
     int8_metrics = _summary(evaluate(int8, dataset, "test"))
     loss = {o: (None if float_metrics["r2"][o] is None

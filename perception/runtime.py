@@ -51,7 +51,7 @@ import torch
 
 from perception import models as models_module
 from perception import quantize as quantize_module
-from perception.evaluate import ModelFileError, load_model
+from perception.model_file import ModelFileError, load_model
 from perception.model_names import ARCHITECTURE
 from perception.models import IMAGE_SHAPE, Frontnet
 from perception.quantize import (

@@ -5,8 +5,8 @@ The layering rule, lowest first; a package may import only the layers below it:
 
 1. ``link``: the wire. No other project package.
 2. ``flight``: the STM32. ``link`` only: the firmware stand-in never sees the world.
-3. ``perception``'s node side (the GAP8: ``node``, ``runtime``, ``models``, ``channel``,
-   ``quantize``, ``weights``): ``link`` only. Its offline side (dataset, training,
+3. ``perception``'s node side (the GAP8: ``node``, ``runtime``, ``models``,
+   ``model_file``, ``model_names``, ``channel``, ``quantize``, ``weights``): ``link`` only. Its offline side (dataset, training,
    evaluation) may also draw on the scene stack (``sitl.scene`` and the plain geometry
    it rests on), never on the flying world.
 4. ``sitl``: the world. ``flight``, ``link`` and ``perception``'s node side (it launches
@@ -32,7 +32,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("link", "flight", "perception", "sitl", "tools", "bench")
 NODE_SIDE = ("perception.node", "perception.runtime", "perception.models",
-             "perception.channel", "perception.quantize", "perception.weights")
+             "perception.model_file", "perception.model_names", "perception.channel",
+             "perception.quantize", "perception.weights")
 #: What the scene stack and perception's offline side may use of sitl beyond sitl.scene.
 SCENE_BASE = ("sitl.rotation", "sitl.truth", "sitl.schemas", "link.argtypes")
 #: The CLI modules whose `bench` command imports a benchmark.
@@ -143,8 +144,9 @@ def _loaded_by(module: str) -> set[str]:
 @pytest.mark.parametrize("entry, forbidden", [
     # the firmware: no world, no CNN, no simulator libraries
     ("flight.app", {"sitl", "perception", "tools", "bench", "jsbsim", "cv2", "torch"}),
-    # the GAP8 node: no world, no firmware
+    # the GAP8 node and the runtime it serves models with: no world, no firmware
     ("perception.node", {"sitl", "flight", "tools", "bench", "jsbsim", "cv2"}),
+    ("perception.runtime", {"sitl", "flight", "tools", "bench", "jsbsim", "cv2"}),
     # the log analysis CLI: reads logs, never flies
     ("tools.flightlog_cli", {"jsbsim", "torch", "bench"}),
 ])

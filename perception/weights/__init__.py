@@ -1,6 +1,6 @@
 """Trained weights shipped with StateFly, produced by the project's own commands.
 
-Each ``NAME/`` holds ``model.pt`` (``perception.evaluate.save_model`` format) and the
+Each ``NAME/`` holds ``model.pt`` (``perception.model_file.save_model`` format) and the
 training run's ``manifest.json`` (command, seed, data version, dataset checksum, metrics,
 sha256 of model.pt, and under ``init`` the manifest of the model it started from, so the
 whole chain of commands is recorded), ``model_int8.pt`` and ``manifest_int8.json``. The
@@ -27,7 +27,7 @@ import json
 from importlib import resources
 from pathlib import Path
 
-from perception.evaluate import ModelFileError, load_model
+from perception.model_file import ModelFileError, load_model
 from perception.model_names import ARCHITECTURE, STATEFUL, STATELESS
 from perception.models import Frontnet
 

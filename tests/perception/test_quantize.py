@@ -16,16 +16,17 @@ from perception import cli, cli_parser
 from perception.augment import central_batch
 from perception.data import CENTRAL_OFFSET, N_TEST_SUBJECTS, WINDOW_ROWS, open_dataset
 from perception.dataset import CHUNK, TEST_SUBJECTS, generate, generate_chunk
-from perception.evaluate import ModelFileError, regression_metrics, save_model
+from perception.evaluate import regression_metrics
+from perception.model_file import ModelFileError, save_model
 from perception.models import build_model
 from perception.quantize import (
     CALIBRATION_SAMPLES,
     INT8_FILE,
     INT8_MANIFEST,
     R2_TOLERANCE,
+    QuantizeConfig,
     calibration_indices,
     load_int8,
-    QuantizeConfig,
     prepare_int8,
     quantize_run,
 )

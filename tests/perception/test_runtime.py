@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 import torch
 
+import perception.runtime as runtime_module
 from perception.data import CENTRAL_OFFSET, WINDOW_ROWS
 from perception.dataset import generate_chunk
-from perception.evaluate import ModelFileError, save_model
+from perception.model_file import ModelFileError, save_model
 from perception.models import build_model
 from perception.quantize import INT8_FILE, load_int8, save_int8
-import perception.runtime as runtime_module
 from perception.runtime import load_runtime
 from perception.weights import SHIPPED, load_shipped, shipped_dir
 

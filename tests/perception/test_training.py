@@ -22,10 +22,17 @@ import torch
 
 from perception import cli, cli_parser, data
 from perception import train as training
-from perception.augment import (AugmentConfig, augment_batch, batch_generator, crop_rows,
-                                max_shift_rows, synthetic_pitch)
+from perception.augment import (
+    AugmentConfig,
+    augment_batch,
+    batch_generator,
+    crop_rows,
+    max_shift_rows,
+    synthetic_pitch,
+)
 from perception.data import DataError, DatasetWriter, open_dataset
-from perception.evaluate import evaluate, load_model, regression_metrics
+from perception.evaluate import evaluate, regression_metrics
+from perception.model_file import load_model
 from perception.models import MODEL_NAMES
 from perception.train import TrainConfig, epoch_order, train
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from perception.evaluate import ModelFileError
+from perception.model_file import ModelFileError
 from perception.weights import SHIPPED, load_shipped, shipped_dir, shipped_manifest
 
 

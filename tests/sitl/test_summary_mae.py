@@ -17,7 +17,7 @@ import pytest
 from tools.flightlog_cli import main
 
 pytestmark = [pytest.mark.slow, pytest.mark.process]
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,7 @@ from tools.flightlog.events import PHASE_TOPIC, Timeline
 from tools.flightlog.meta import read_meta
 from tools.logreader import open_log
 
-from tests.test_flightlog_tools import (
+from tests.tools.test_flightlog import (
     MS, Q0, flight_meta, prediction, run_json, truth, write_log)
 
 
