@@ -52,15 +52,19 @@ class FailsafeConfig:
     landed_height_m: float = 0.03
 
 
+Phase = Literal["idle", "takeoff", "hover", "waypoints", "follow", "hold", "land", "landed",
+                "crashed"]
+
+
 @dataclass(frozen=True)
 class Event:
+    """A line for the log. ``phase``: the phase this event enters, None for a note within
+    a phase (a waypoint reached)."""
+
     t_ns: int
     level: Literal["info", "warning", "error"]
     message: str
-
-
-Phase = Literal["idle", "takeoff", "hover", "waypoints", "follow", "hold", "land", "landed",
-                "crashed"]
+    phase: Phase | None = None
 
 
 class Commander:
@@ -81,7 +85,7 @@ class Commander:
 
     def _go(self, t_ns: int, phase: Phase, message: str, level: str = "info") -> None:
         self.phase = phase
-        self.events.append(Event(t_ns, level, message))  # type: ignore[arg-type]
+        self.events.append(Event(t_ns, level, message, phase))  # type: ignore[arg-type]
 
     def _hold_here(self, state: StateEstimate) -> None:
         self._hold = state.position

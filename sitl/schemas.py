@@ -382,12 +382,36 @@ DRONE_STATE = _obj("statefly.DroneState", "The rest of the drone's true state (t
     "on_ground": _boolean("a foot touches the floor"),
 })
 
+#: The mission phases of ``/mission/phase``, in the order a flight goes through them. The
+#: flight stack's commander (flight/commander.py, ``Phase``) has them all; the world's test
+#: pilot uses idle, takeoff, waypoints, follow, land and crashed.
+MISSION_PHASES = ("idle", "takeoff", "hover", "waypoints", "follow", "hold", "land", "landed",
+                  "crashed")
+#: Who decided a phase change: the STM32's commander, or the world (a crash it saw, or the
+#: test pilot's mission).
+PHASE_SOURCES = ("stm32", "sitl")
+
+MISSION_PHASE = _obj("statefly.MissionPhase", "The mission entered a phase (once per change)", {
+    "t_ns": _integer("time of the change (ns)"),
+    "phase": {"type": "string", "enum": list(MISSION_PHASES),
+              "description": "idle (on the ground, before take-off); takeoff (climbing); "
+                             "hover (at height, before the task); waypoints; follow (the CNN "
+                             "output is enabled); hold (follow without fresh poses); land; "
+                             "landed (motors off); crashed (tipped over or hit the room or "
+                             "the person: for good)"},
+    "detail": _string("why, in words: the /events line that announced the change (the "
+                      "first idle, at the start, has none of its own)"),
+    "source": {"type": "string", "enum": list(PHASE_SOURCES),
+               "description": "who decided: stm32 (the commander) or sitl (the world)"},
+})
+
 #: Schema name → schema.
 SCHEMAS: dict[str, JsonSchema] = {
     schema["title"]: {"$schema": SCHEMA_DIALECT, **schema}
     for schema in (FRAME_TRANSFORM, POSE_IN_FRAME, SCENE_UPDATE, LOG, RAW_IMAGE, IMU_BATCH,
                    FLOW_SAMPLE, RANGE_SAMPLE, ESTIMATOR_STATE, SETPOINT, MOTORS,
-                   POSE_PREDICTION, POSE_TRUTH, LINK_STATS, LINK_BYTES, DRONE_STATE)
+                   POSE_PREDICTION, POSE_TRUTH, LINK_STATS, LINK_BYTES, DRONE_STATE,
+                   MISSION_PHASE)
 }
 
 #: Topic → schema name: the contract of docs/design.md ("Topic names"), documented in
@@ -411,6 +435,7 @@ TOPICS: dict[str, str] = {
     "/link/stats": "statefly.LinkStats",
     "/link/raw": "statefly.LinkBytes",
     "/events": "foxglove.Log",
+    "/mission/phase": "statefly.MissionPhase",
 }
 
 

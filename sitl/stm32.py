@@ -54,6 +54,8 @@ class Stm32:
         #: Called with each subject pose the STM32 received, ``(capture_ns, x, y, z, phi)``
         #: (the world scores them against the truth at capture).
         self.on_pose: Callable[[int, float, float, float, float], None] | None = None
+        #: Called with each phase the commander entered, ``(t_ns, phase, detail, "stm32")``.
+        self.on_phase: Callable[[int, str, str, str], None] | None = None
         # The sensor samples are flight.messages readings already (sitl.sensors), so they
         # go to the app's own inputs as they are: no copy and no extra call per sample.
         self.imu: Callable[[ImuSample], None] = self.app.imu
@@ -90,6 +92,8 @@ class Stm32:
             # Logged now (log times never go back); the line's own timestamp is the event's.
             log.write("/events", t_ns, schemas.log_line(
                 event.t_ns, _LEVELS[event.level], event.message, "stm32"))
+            if event.phase is not None and self.on_phase is not None:
+                self.on_phase(event.t_ns, event.phase, event.message, "stm32")
         for f in app.drain_poses():
             if self.on_pose is not None and f["valid"]:
                 self.on_pose(f["capture_time_usec"] * 1000, f["x"], f["y"], f["z"], f["phi"])

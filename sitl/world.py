@@ -169,6 +169,7 @@ class World:
         self.stm32 = Stm32(scenario, self.wire) if pilot == "flight" else None
         if self.stm32 is not None:
             self.stm32.on_pose = self._prediction_received
+            self.stm32.on_phase = self._enter_phase
         self.gap8_rx = TappedEnd(self.wire.b)
         self.gap8 = Endpoint(self.gap8_rx, system_id=SYSTEM_ID, component_id=GAP8_COMPONENT,
                              clock=lambda: self.wire.now_ns,
@@ -203,7 +204,9 @@ class World:
         self._imu_batch_size = scenario.log.imu_batch
         self._head_t_ns = -1  # the tick that _head_pose describes
         self._head_pose: tuple[Vec3, float] = ((0.0, 0.0, 0.0), 0.0)
-        self._mission_phase = "idle"
+        self._mission_phase = "idle"  # the test pilot's
+        #: The mission's phase as logged on /mission/phase (None: no mission, or not begun).
+        self.phase: str | None = None
         self._room_logged = False
         self._scene_pose = None
         self._scene_refresh_ns = 0
@@ -371,14 +374,18 @@ class World:
             return
         truth = self.truth()
         if tilt(truth.quaternion) > CRASH_TILT_RAD:
-            self.crashed = True
-            self._event(t_ns, schemas.LogLevel.ERROR, "world: the drone tipped over")
+            self._crash(t_ns, "world: the drone tipped over")
             return
         obstacle = self._collision(truth.position, t_ns)
         if obstacle is not None:
             # An impact stops the propellers: the world cuts the motors for good.
-            self.crashed = self._motors_cut = True
-            self._event(t_ns, schemas.LogLevel.ERROR, f"world: the drone hit {obstacle}")
+            self._motors_cut = True
+            self._crash(t_ns, f"world: the drone hit {obstacle}")
+
+    def _crash(self, t_ns: int, message: str) -> None:
+        self.crashed = True
+        self._event(t_ns, schemas.LogLevel.ERROR, message)
+        self._enter_phase(t_ns, "crashed", message, "sitl")
 
     def _collision(self, position: Vec3, t_ns: int) -> str | None:
         """What the drone (a sphere of DRONE_RADIUS_M) touches: the room's walls or ceiling,
@@ -404,9 +411,8 @@ class World:
     def _control(self, t_ns: int) -> None:
         truth = self.truth()
         if not self.crashed and tilt(truth.quaternion) > CRASH_TILT_RAD:
-            self.crashed = True
             self.pilot.armed = False
-            self._event(t_ns, schemas.LogLevel.ERROR, "crash: tilt beyond 60°, motors cut")
+            self._crash(t_ns, "crash: tilt beyond 60°, motors cut")
         self.pwm = self.pilot.command(truth)
 
     def _mission(self, t_ns: int) -> None:
@@ -434,6 +440,8 @@ class World:
         if m.kind == "waypoints" and t >= m.cnn_enable_s:
             index = min(int((t - m.cnn_enable_s) / m.waypoint_period_s), len(m.waypoints_m) - 1)
             if index != self._waypoint:
+                if self._waypoint < 0:
+                    self._enter_phase(t_ns, "waypoints", "waypoints started", "sitl")
                 self._waypoint = index
                 self.pilot.target = m.waypoints_m[index]
                 self._event(t_ns, schemas.LogLevel.INFO, f"waypoint {index}: {m.waypoints_m[index]}")
@@ -532,8 +540,21 @@ class World:
     # -- events -----------------------------------------------------------------------------
 
     def _phase(self, t_ns: int, phase: str, message: str) -> None:
+        """The test pilot's mission enters ``phase``."""
         self._mission_phase = phase
         self._event(t_ns, schemas.LogLevel.INFO, message)
+        self._enter_phase(t_ns, phase, message, "sitl")
+
+    def _enter_phase(self, t_ns: int, phase: str, detail: str, source: str) -> None:
+        """The mission is in ``phase`` from ``t_ns`` on: logged once per change on
+        /mission/phase (at the current tick). A crash is for good: what the commander
+        decides after the world saw one (landing, say) is not a phase of the mission."""
+        if phase == self.phase or self.phase == "crashed":
+            return
+        self.phase = phase
+        if self.log is not None:
+            self.log.write("/mission/phase", self.clock.now_ns, {
+                "t_ns": t_ns, "phase": phase, "detail": detail, "source": source})
 
     def _event(self, t_ns: int, level: schemas.LogLevel, message: str) -> None:
         if self.log is not None:
@@ -561,6 +582,9 @@ class World:
                     t0 = self.clock.now_ns
                     self.log.write("/tf", t0, schemas.frame_transform(
                         t0, "drone", "camera", CAMERA_OFFSET_M, IDENTITY_Q))
+                if self.pilot is not None or self.stm32 is not None:
+                    self._enter_phase(self.clock.now_ns, "idle", "on the ground, before take-off",
+                                      "sitl")
                 self.clock.run_until(
                     self.clock.now_ns + round(duration_s * 1e9), realtime=realtime,
                     stop=lambda: bool(interrupts) or (stop is not None and stop()))

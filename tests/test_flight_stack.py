@@ -32,6 +32,15 @@ def event_times(log):
     return {m["message"]: t for _, t, m in log.messages("/events")}
 
 
+def phases(log):
+    """/mission/phase as (time, phase, detail)."""
+    return [(m["t_ns"], m["phase"], m["detail"]) for _, _, m in log.messages("/mission/phase")]
+
+
+def phase_names(log):
+    return [phase for _, phase, _ in phases(log)]
+
+
 @pytest.mark.parametrize("seed", [1, 2])
 def test_hover_holds_height_within_5_cm_for_10_s(tmp_path, seed):
     _, summary, log = fly(tmp_path, "hover", seed, duration_s=13.0)
@@ -81,6 +90,9 @@ def test_take_off_and_landing_without_bounce_or_tip_over(tmp_path):
     events = event_times(log)
     assert "landed, motors off" in events
     landed = events["landed, motors off"]
+    assert phases(log)[-2:] == [(6 * S, "land", "landing: mission complete"),
+                                (landed, "landed", "landed, motors off")]
+    assert phase_names(log) == ["idle", "takeoff", "hover", "land", "landed"]
     state = series(log, "/truth/state", lambda m: m["euler"])
     assert max(math.hypot(r, p) for _, (r, p, _) in state) < math.radians(30)
     heights = [(t, p["z"]) for t, p in series(log, "/truth/drone", lambda m: m["pose"]["position"])]
@@ -99,7 +111,12 @@ def test_follows_the_kneeling_subject_down(tmp_path):
     # 1.3 m in front of the (kneeling) head, at eye level.
     assert math.hypot(head["x"] - 1.3 - x, head["y"] - y) < 0.15
     assert abs(z - head["z"]) < 0.1
-    assert "follow enabled (CNN output enabled)" in event_times(log)
+    enabled = event_times(log)["follow enabled (CNN output enabled)"]
+    assert phase_names(log) == ["idle", "takeoff", "hover", "follow"]
+    assert phases(log)[-1] == (enabled, "follow", "follow enabled (CNN output enabled)")
+    assert enabled == 4 * S
+    # Logged at the tick the commander decided it.
+    assert [t for _, t, _ in log.messages("/mission/phase")][-1] == enabled
 
 
 def test_link_cut_during_follow_holds_then_lands(tmp_path):
@@ -110,6 +127,7 @@ def test_link_cut_during_follow_holds_then_lands(tmp_path):
     hold = next(i for i, m in enumerate(messages) if "holding position" in m)
     land = next(i for i, m in enumerate(messages) if "link to the GAP8 down" in m)
     assert hold < land and messages[-1] == "landed, motors off"
+    assert phase_names(log) == ["idle", "takeoff", "hover", "follow", "hold", "land", "landed"]
     roll, pitch, _ = world.truth().euler
     assert world.truth().on_ground and math.hypot(roll, pitch) < math.radians(10)
 

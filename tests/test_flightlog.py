@@ -72,6 +72,8 @@ SAMPLES: dict[str, dict[str, Any]] = {
     "/link/raw": {"direction": "gap8_to_stm32", "data": bytes(range(40)),
                   "chunk_sizes": [16, 24], "arrival_ns": [T0, T0 + 2 * MS]},
     "/events": schemas.log_line(T0, schemas.LogLevel.INFO, "follow enabled", "commander"),
+    "/mission/phase": {"t_ns": T0, "phase": "follow",
+                       "detail": "follow enabled (CNN output enabled)", "source": "stm32"},
 }
 
 # --- a JSON Schema checker for the subset the schemas use ---------------------------------

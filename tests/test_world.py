@@ -3,15 +3,17 @@
 import signal
 import subprocess
 import sys
+import typing
 from dataclasses import replace
 from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
 
+from flight.commander import Phase
 from sitl.config import ConfigError
 from sitl.scenario import builtin_scenarios, load_scenario, parse_scenario
-from sitl.schemas import TOPICS
+from sitl.schemas import MISSION_PHASES, TOPICS
 from sitl.world import World
 from tools.logreader import open_log
 
@@ -20,7 +22,7 @@ ROOT = Path(__file__).resolve().parent.parent
 #: add the others).
 WORLD_TOPICS = {"/tf", "/truth/drone", "/truth/state", "/truth/subject", "/scene", "/sensors/imu",
                 "/sensors/flow", "/sensors/range", "/control/setpoint", "/control/motors",
-                "/events"}
+                "/events", "/mission/phase"}
 
 
 def fly(name: str, tmp_path: Path, seed: int | None = None, duration: float | None = None,
@@ -73,6 +75,34 @@ def test_kneel_follow_tracks_the_subject_down(tmp_path):
     assert 0.45 < standing[0] - kneeling[-1] < 0.65  # the head drops ~0.5-0.6 m
     drone_z = summary.final_position_m[2]
     assert abs(drone_z - kneeling[-1]) < 0.1  # the (truth-fed) follower came down with it
+    log = open_log(out)
+    phases = [(t, m["t_ns"], m["phase"], m["source"]) for _, t, m in log.messages("/mission/phase")]
+    assert [p for _, _, p, _ in phases] == ["idle", "takeoff", "follow"]
+    assert all(t == t_ns and source == "sitl" for t, t_ns, _, source in phases)
+    enabled = [t for _, t, m in log.messages("/events")
+               if m["message"] == "follow enabled (CNN output enabled)"]
+    assert enabled == [phases[2][0]] == [4_000_000_000]
+
+
+def test_mission_phases_are_the_commanders():
+    assert MISSION_PHASES == typing.get_args(Phase)
+
+
+def test_hitting_the_ceiling_is_a_crash_phase_for_good(tmp_path):
+    scenario = load_scenario("hover")
+    scenario = replace(scenario, room=replace(scenario.room, height_m=1.0),
+                       mission=replace(scenario.mission, takeoff_height_m=1.5))
+    out = tmp_path / "ceiling.mcap"
+    summary = World(scenario, out).run(5.0)
+    assert summary.crashed
+    log = open_log(out)
+    phases = [m for _, _, m in log.messages("/mission/phase")]
+    assert [m["phase"] for m in phases] == ["idle", "takeoff", "crashed"]
+    crash = phases[-1]
+    assert crash["detail"] == "world: the drone hit the ceiling" and crash["source"] == "sitl"
+    events = {m["message"]: m["timestamp"] for _, _, m in log.messages("/events")}
+    stamp = events["world: the drone hit the ceiling"]
+    assert crash["t_ns"] == stamp["sec"] * 1_000_000_000 + stamp["nsec"]
 
 
 def _payloads(path: Path):
@@ -113,6 +143,8 @@ def test_waypoints_visit_every_corner(tmp_path):
         closest = min(((p["x"] - wx) ** 2 + (p["y"] - wy) ** 2 + (p["z"] - wz) ** 2) ** 0.5
                       for p in track)
         assert closest < 0.1
+    phases = [(t, m["phase"]) for _, t, m in open_log(out).messages("/mission/phase")]
+    assert phases == [(0, "idle"), (500_000_000, "takeoff"), (4_000_000_000, "waypoints")]
 
 
 @pytest.mark.parametrize("text, message", [
