@@ -8,11 +8,13 @@ from sitl.flightlog import FlightLogWriter
 
 
 class TappedEnd:
-    """A wire end whose received bytes are also kept for the log: each delivery chunk with
-    the arrival time (ns) of its last byte."""
+    """A wire end whose received bytes are also kept for the log (``keep``; without a log
+    nothing would take them): each delivery chunk with the arrival time (ns) of its last
+    byte."""
 
-    def __init__(self, end: WireEnd) -> None:
+    def __init__(self, end: WireEnd, keep: bool = True) -> None:
         self._end = end
+        self._keep = keep
         self.chunks: list[tuple[int, bytes]] = []
 
     def write(self, data: bytes) -> None:
@@ -22,7 +24,8 @@ class TappedEnd:
         pieces = self._end.read_chunks()
         if not pieces:
             return b""
-        self.chunks += pieces
+        if self._keep:
+            self.chunks += pieces
         if len(pieces) == 1:
             return pieces[0][1]
         return b"".join(data for _, data in pieces)

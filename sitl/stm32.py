@@ -1,7 +1,9 @@
 """The simulated STM32: ``flight/`` wired to the world's sensors and to its end of the wire.
 
-The world hands over sensor samples (converted here into ``flight.messages``), ticks the
-app every millisecond and takes its PWM back. The STM32 talks to the GAP8 only through
+The world hands over sensor samples (``flight.messages`` readings already), ticks the
+app every millisecond and takes its PWM back; the commander's events and the subject poses
+the app received are handed on at the tick they came (:attr:`Stm32.on_event`,
+:attr:`Stm32.on_pose`), so nothing piles up in a world that logs nothing. The STM32 talks to the GAP8 only through
 its :class:`link.endpoint.Endpoint` on the simulated wire; what that end receives is
 tapped (bytes and arrival times) for the ``/link/raw`` log (:mod:`sitl.linklog`).
 """
@@ -12,7 +14,7 @@ import math
 from collections.abc import Callable
 
 from flight.app import FlightApp, FlightConfig
-from flight.commander import MissionPlan
+from flight.commander import Event, MissionPlan
 from flight.facing import FacingConfig
 from flight.follow import FollowConfig
 from link.dialect import statefly as mavlink
@@ -41,9 +43,9 @@ def mission_plan(scenario: Scenario) -> MissionPlan:
 
 
 class Stm32:
-    def __init__(self, scenario: Scenario, wire: SimWire) -> None:
+    def __init__(self, scenario: Scenario, wire: SimWire, tap_link: bool = False) -> None:
         self.wire = wire
-        self.rx = TappedEnd(wire.a)
+        self.rx = TappedEnd(wire.a, keep=tap_link)
         now = lambda: wire.now_ns  # noqa: E731 - the STM32's clock is simulated time
         self.endpoint = Endpoint(self.rx, system_id=SYSTEM_ID, component_id=STM32_COMPONENT,
                                  clock=now, unix_time_ns=lambda: SIM_EPOCH_UNIX_NS + wire.now_ns)
@@ -51,11 +53,11 @@ class Stm32:
         self.app = FlightApp(mission_plan(scenario),
                              FlightConfig(estimator=scenario.flight.estimator, follow=follow),
                              link=self.endpoint)
-        #: Called with each subject pose the STM32 received, ``(capture_ns, x, y, z, phi)``
-        #: (the world scores them against the truth at capture).
-        self.on_pose: Callable[[int, float, float, float, float], None] | None = None
-        #: Called with each phase the commander entered, ``(t_ns, phase, detail, "stm32")``.
-        self.on_phase: Callable[[int, str, str, str], None] | None = None
+        #: Called with each commander event (a phase change or a note), at its tick.
+        self.on_event: Callable[[Event], None] = _ignore
+        #: Called with the fields of each SUBJECT_POSE frame the STM32 received (the world
+        #: scores the valid ones against the truth at capture and logs them all).
+        self.on_pose: Callable[[dict], None] = _ignore
         # The sensor samples are flight.messages readings already (sitl.sensors), so they
         # go to the app's own inputs as they are: no copy and no extra call per sample.
         self.imu: Callable[[ImuSample], None] = self.app.imu
@@ -63,7 +65,15 @@ class Stm32:
         self.range: Callable[[RangeSample], None] = self.app.range
 
     def tick(self, t_ns: int) -> tuple[int, int, int, int]:
-        return self.app.tick(t_ns).pwm
+        app = self.app
+        pwm = app.tick(t_ns).pwm
+        if app.commander.events:
+            for event in app.drain_events():
+                self.on_event(event)
+        if app.pose_frames:
+            for frame in app.drain_poses():
+                self.on_pose(frame)
+        return pwm
 
     @property
     def crashed(self) -> bool:
@@ -88,19 +98,24 @@ class Stm32:
         if target is not None and app.commander.phase == "follow":
             log.write("/follow/target", t_ns, schemas.pose_in_frame(
                 t_ns, "world", target, (1.0, 0.0, 0.0, 0.0)))
-        for event in app.drain_events():
-            # Logged now (log times never go back); the line's own timestamp is the event's.
-            log.write("/events", t_ns, schemas.log_line(
-                event.t_ns, _LEVELS[event.level], event.message, "stm32"))
-            if event.phase is not None and self.on_phase is not None:
-                self.on_phase(event.t_ns, event.phase, event.message, "stm32")
-        for f in app.drain_poses():
-            if self.on_pose is not None and f["valid"]:
-                self.on_pose(f["capture_time_usec"] * 1000, f["x"], f["y"], f["z"], f["phi"])
-            pitch = f["pitch_input"]
-            log.write("/perception/prediction", t_ns, {
-                "x": f["x"], "y": f["y"], "z": f["z"], "phi": f["phi"],
-                "capture_time_ns": f["capture_time_usec"] * 1000,
-                "model": _MODELS.get(f["model"], str(f["model"])),
-                "pitch_input": None if math.isnan(pitch) else pitch,
-                "frame_seq": f["frame_seq"], "valid": bool(f["valid"])})
+
+
+def log_event(log: FlightLogWriter, t_ns: int, event: Event) -> None:
+    """A commander event on /events at ``t_ns``; the line's own timestamp is the event's."""
+    log.write("/events", t_ns, schemas.log_line(event.t_ns, _LEVELS[event.level],
+                                                 event.message, "stm32"))
+
+
+def log_pose(log: FlightLogWriter, t_ns: int, f: dict) -> None:
+    """A SUBJECT_POSE frame's fields on /perception/prediction."""
+    pitch = f["pitch_input"]
+    log.write("/perception/prediction", t_ns, {
+        "x": f["x"], "y": f["y"], "z": f["z"], "phi": f["phi"],
+        "capture_time_ns": f["capture_time_usec"] * 1000,
+        "model": _MODELS.get(f["model"], str(f["model"])),
+        "pitch_input": None if math.isnan(pitch) else pitch,
+        "frame_seq": f["frame_seq"], "valid": bool(f["valid"])})
+
+
+def _ignore(_: object) -> None:
+    pass

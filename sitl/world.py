@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from flight.commander import Event
 from flight.follow import FollowConfig
 from link.endpoint import Endpoint
 from link.ids import GAP8_COMPONENT, SYSTEM_ID
@@ -60,7 +61,7 @@ from sitl.scene.snapshot import scene_at, scene_update
 from sitl.scene.subject import builtin_subject, head_pose
 from sitl.scene.target import base_pose
 from sitl.sensors import Flow, Imu, Range
-from sitl.stm32 import SIM_EPOCH_UNIX_NS, Stm32
+from sitl.stm32 import SIM_EPOCH_UNIX_NS, Stm32, log_event, log_pose
 from sitl.testpilot import TestPilot
 from sitl.truth import DroneTruth, Vec3
 
@@ -166,11 +167,12 @@ class World:
         self.pilot = TestPilot(self.params) if pilot == "test" else None
         self.wire = SimWire(scenario.link.baud, scenario.link.faults(), seed=int(
             rngs["wire"].integers(2**63)))
-        self.stm32 = Stm32(scenario, self.wire) if pilot == "flight" else None
+        logging = log_path is not None
+        self.stm32 = Stm32(scenario, self.wire, tap_link=logging) if pilot == "flight" else None
         if self.stm32 is not None:
-            self.stm32.on_pose = self._prediction_received
-            self.stm32.on_phase = self._enter_phase
-        self.gap8_rx = TappedEnd(self.wire.b)
+            self.stm32.on_event = self._commander_event
+            self.stm32.on_pose = self._pose_received
+        self.gap8_rx = TappedEnd(self.wire.b, keep=logging)
         self.gap8 = Endpoint(self.gap8_rx, system_id=SYSTEM_ID, component_id=GAP8_COMPONENT,
                              clock=lambda: self.wire.now_ns,
                              unix_time_ns=lambda: SIM_EPOCH_UNIX_NS + self.wire.now_ns)
@@ -351,8 +353,22 @@ class World:
             self.log.write("/perception/truth", t_ns, {"x": x, "y": y, "z": z, "phi": phi,
                                                        "capture_time_ns": t_ns})
 
-    def _prediction_received(self, capture_ns: int, x: float, y: float, z: float,
-                             phi: float) -> None:
+    def _commander_event(self, event: Event) -> None:
+        t_ns = self.clock.now_ns
+        if self.log is not None:
+            log_event(self.log, t_ns, event)
+        if event.phase is not None:
+            self._enter_phase(event.t_ns, event.phase, event.message, "stm32")
+
+    def _pose_received(self, frame: dict) -> None:
+        """A SUBJECT_POSE frame the STM32 received: logged, and scored if valid."""
+        if self.log is not None:
+            log_pose(self.log, self.clock.now_ns, frame)
+        if frame["valid"]:
+            self._score(frame["capture_time_usec"] * 1000, frame["x"], frame["y"], frame["z"],
+                        frame["phi"])
+
+    def _score(self, capture_ns: int, x: float, y: float, z: float, phi: float) -> None:
         truth = self._truth_at_capture.pop(capture_ns, None)
         if truth is None or not all(map(math.isfinite, (x, y, z, phi))):
             return

@@ -105,6 +105,22 @@ def test_hitting_the_ceiling_is_a_crash_phase_for_good(tmp_path):
     assert crash["t_ns"] == stamp["sec"] * 1_000_000_000 + stamp["nsec"]
 
 
+def test_a_world_without_a_log_scores_and_keeps_nothing(tmp_path):
+    # The commander's events, the poses and the link bytes leave the STM32 at the tick they
+    # come, not in a log task: a world without a log scores the same predictions.
+    scenario = replace(load_scenario("kneel"), duration_s=6.0)
+    logged = World(scenario, tmp_path / "logged.mcap").run()
+    world = World(scenario)
+    assert not any(task.name.endswith(" log") for task in world.clock.tasks)
+    unlogged = world.run()
+    assert unlogged.mae is not None and unlogged.mae == logged.mae
+    assert unlogged.final_position_m == logged.final_position_m
+    app = world.stm32.app
+    assert app.commander.events == [] and app.pose_frames == []
+    assert world.stm32.rx.chunks == [] and world.gap8_rx.chunks == []
+    assert world.phase == "follow"
+
+
 def _payloads(path: Path):
     return [(topic, t, m) for topic, t, m in open_log(path).messages()]
 
