@@ -1,10 +1,9 @@
-"""The link as a logic analyser sees it: tapped wire ends and the /link/* topics."""
+"""The link as a logic analyser sees it: wire ends whose received bytes are kept, with
+their arrival times, for ``/link/raw`` (written by :mod:`sitl.worldlog`)."""
 
 from __future__ import annotations
 
-from link.endpoint import Endpoint
 from link.wire import WireEnd
-from sitl.flightlog import FlightLogWriter
 
 
 class TappedEnd:
@@ -32,25 +31,3 @@ class TappedEnd:
 
     def close(self) -> None:
         self._end.close()
-
-
-def write_raw(log: FlightLogWriter, t_ns: int, direction: str, tap: TappedEnd) -> None:
-    """/link/raw: the bytes ``tap``'s end received since the last call, with the arrival
-    time of each delivery chunk's last byte."""
-    if not tap.chunks:
-        return
-    log.write("/link/raw", t_ns, {
-        "direction": direction, "data": b"".join(d for _, d in tap.chunks),
-        "chunk_sizes": [len(d) for _, d in tap.chunks],
-        "arrival_ns": [arrival for arrival, _ in tap.chunks]})
-    tap.chunks.clear()
-
-
-def write_stats(log: FlightLogWriter, t_ns: int, stm32: Endpoint, gap8: Endpoint,
-                poses_rejected: int = 0) -> None:
-    """/link/stats: each receiver's counters and health (named by the direction it hears);
-    ``poses_rejected``: the STM32's implausible SUBJECT_POSE frames."""
-    log.write("/link/stats", t_ns, {
-        "gap8_to_stm32": {**stm32.stats.as_dict(), "up": stm32.is_up(),
-                          "poses_rejected": poses_rejected},
-        "stm32_to_gap8": {**gap8.stats.as_dict(), "up": gap8.is_up()}})

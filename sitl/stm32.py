@@ -1,38 +1,32 @@
 """The simulated STM32: ``flight/`` wired to the world's sensors and to its end of the wire.
 
-The world hands over sensor samples (``flight.messages`` readings already), ticks the
-app every millisecond and takes its PWM back; the commander's events and the subject poses
-the app received are handed on at the tick they came (:attr:`Stm32.on_event`,
-:attr:`Stm32.on_pose`), so nothing piles up in a world that logs nothing. The STM32 talks to the GAP8 only through
-its :class:`link.endpoint.Endpoint` on the simulated wire; what that end receives is
-tapped (bytes and arrival times) for the ``/link/raw`` log (:mod:`sitl.linklog`).
+The world hands over sensor samples (``flight.messages`` readings already), ticks the app
+every millisecond and takes its PWM back. The commander's events and the subject poses the
+app received are handed on at the tick they came (:attr:`Stm32.on_event`,
+:attr:`Stm32.on_pose`), so nothing piles up in a world that logs nothing; what the app
+holds is logged by :meth:`sitl.worldlog.WorldLog.flight_stack`. The STM32 talks to the
+GAP8 only through its :class:`link.endpoint.Endpoint` on the simulated wire; what that
+end receives is tapped (bytes and arrival times) for the ``/link/raw`` log
+(:mod:`sitl.linklog`).
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 
 from flight.app import FlightApp, FlightConfig
 from flight.commander import Event, MissionPlan
 from flight.facing import FacingConfig
 from flight.follow import FollowConfig
-from link.dialect import statefly as mavlink
 from link.endpoint import Endpoint
 from link.ids import STM32_COMPONENT, SYSTEM_ID
 from link.wire import SimWire
-from sitl import schemas
-from sitl.flightlog import FlightLogWriter
 from sitl.linklog import TappedEnd
 from sitl.scenario import Scenario
 from sitl.sensors import FlowSample, ImuSample, RangeSample
 
 #: Unix time at simulated t = 0, for deterministic signing timestamps: 2026-01-01.
 SIM_EPOCH_UNIX_NS = 1_767_225_600 * 1_000_000_000
-_LEVELS = {"info": schemas.LogLevel.INFO, "warning": schemas.LogLevel.WARNING,
-           "error": schemas.LogLevel.ERROR}
-_MODELS = {v: k.removeprefix("STATEFLY_MODEL_").lower() for k, v in vars(mavlink).items()
-           if k.startswith("STATEFLY_MODEL_") and isinstance(v, int)}
 
 
 def mission_plan(scenario: Scenario) -> MissionPlan:
@@ -46,7 +40,7 @@ class Stm32:
     def __init__(self, scenario: Scenario, wire: SimWire, tap_link: bool = False) -> None:
         self.wire = wire
         self.rx = TappedEnd(wire.a, keep=tap_link)
-        now = lambda: wire.now_ns  # noqa: E731 - the STM32's clock is simulated time
+        now = lambda: wire.now_ns
         self.endpoint = Endpoint(self.rx, system_id=SYSTEM_ID, component_id=STM32_COMPONENT,
                                  clock=now, unix_time_ns=lambda: SIM_EPOCH_UNIX_NS + wire.now_ns)
         follow = FollowConfig(facing=FacingConfig(mode=scenario.flight.facing))
@@ -78,43 +72,6 @@ class Stm32:
     @property
     def crashed(self) -> bool:
         return self.app.commander.phase == "crashed"
-
-    def log(self, log: FlightLogWriter, t_ns: int, thrust_n) -> None:
-        """The STM32's topics at the truth-log rate."""
-        app = self.app
-        state = app.state
-        if state is not None:
-            log.write("/estimate/state", t_ns, {
-                "roll": state.euler[0], "pitch": state.euler[1], "yaw": state.euler[2],
-                "position": state.position, "velocity": state.velocity,
-                "attitude_var": state.attitude_var, "position_var": state.position_var,
-                "velocity_var": state.velocity_var})
-        sp = app.setpoint
-        log.write("/control/setpoint", t_ns, {
-            "mode": app.commander.phase, "position": sp.position, "velocity": sp.velocity,
-            "yaw": sp.yaw, "yaw_rate": sp.yaw_rate})
-        log.write("/control/motors", t_ns, {"pwm": app.motors.pwm, "thrust_n": thrust_n})
-        target = app.follower.target
-        if target is not None and app.commander.phase == "follow":
-            log.write("/follow/target", t_ns, schemas.pose_in_frame(
-                t_ns, "world", target, (1.0, 0.0, 0.0, 0.0)))
-
-
-def log_event(log: FlightLogWriter, t_ns: int, event: Event) -> None:
-    """A commander event on /events at ``t_ns``; the line's own timestamp is the event's."""
-    log.write("/events", t_ns, schemas.log_line(event.t_ns, _LEVELS[event.level],
-                                                 event.message, "stm32"))
-
-
-def log_pose(log: FlightLogWriter, t_ns: int, f: dict) -> None:
-    """A SUBJECT_POSE frame's fields on /perception/prediction."""
-    pitch = f["pitch_input"]
-    log.write("/perception/prediction", t_ns, {
-        "x": f["x"], "y": f["y"], "z": f["z"], "phi": f["phi"],
-        "capture_time_ns": f["capture_time_usec"] * 1000,
-        "model": _MODELS.get(f["model"], str(f["model"])),
-        "pitch_input": None if math.isnan(pitch) else pitch,
-        "frame_seq": f["frame_seq"], "valid": bool(f["valid"])})
 
 
 def _ignore(_: object) -> None:

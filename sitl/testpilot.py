@@ -1,10 +1,20 @@
-"""A truth-fed test pilot: flies the SITL airframe until ``flight/`` flies it.
+"""The truth-fed test pilot and its mission: flies the SITL airframe without ``flight/``.
 
-This is scaffolding for the world's own tests and benchmarks, not the flight stack: it
-reads the ground truth (which the real STM32 never sees), runs a PD position loop and a
-PD attitude loop in SI units, and allocates thrust and torques to the four motors from
-the airframe geometry. ``flight/`` (issue 4) replaces it with the Crazyflie's estimator,
-cascaded PID and mixer, fed only by the sensors.
+This is scaffolding for the world's own tests and for tools that must fly the world
+without the flight stack (``tools/estimator_accuracy.py`` rides estimators along on a
+flight that none of them steers), not the flight stack: :class:`TestPilot` reads the
+ground truth (which the real STM32 never sees), runs a PD position loop and a PD attitude
+loop in SI units, and allocates thrust and torques to the four motors from the airframe
+geometry. ``flight/`` flies with the Crazyflie's estimator, cascaded PID and mixer, fed
+only by the sensors (``[flight] pilot = "flight"``, the default).
+
+:class:`TestMission` is deliberately not ``flight/commander``: the commander's follow
+flies velocity setpoints from the CNN's poses (through the follower, the estimator and
+the link), which is what the test pilot exists to leave out. It is reduced to the
+setpoint schedule the world's tests need: take-off straight to the hover point, at the
+task start the waypoints in turn or a truth-fed follow target, landing at the landing
+time. Its phases are idle, takeoff, waypoints, follow and land (no hover, hold or landed;
+no failsafes); the world adds crashed.
 
 Sign conventions are the world's (body x forward, y left, z up; REP-103 Euler angles):
 a positive pitch puts the nose down and accelerates the drone forward; a positive roll
@@ -14,12 +24,16 @@ puts the right side down and accelerates it to the right (−y).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
+from flight.commander import Event
 from sitl.airframe import AirframeParams
+from sitl.mission import follow_target
 from sitl.motors import Motors
+from sitl.scenario import Scenario
 from sitl.truth import DroneTruth, Vec3
 
 GRAVITY = 9.80665
@@ -82,6 +96,62 @@ class TestPilot:
         m1, m2, m3, m4 = (to_pwm(max(0.0, a * thrust + b * torque_x + c * torque_y + d * torque_z))
                           for a, b, c, d in self._allocation)
         return (m1, m2, m3, m4)
+
+
+class TestMission:
+    """The test pilot's mission (module docstring), stepped at 100 Hz: sets the pilot's
+    target and arms it. ``head``: the subject's head (world, m) and facing yaw (rad) at a
+    time (ns)."""
+
+    def __init__(self, scenario: Scenario, pilot: TestPilot,
+                 head: Callable[[int], tuple[Vec3, float]]) -> None:
+        self._mission = scenario.mission
+        self._start = scenario.drone.position_m
+        self._yaw = scenario.drone.yaw_rad
+        self._pilot = pilot
+        self._head = head
+        self.phase = "idle"
+        self._waypoint = -1
+
+    def update(self, t_ns: int, truth: DroneTruth) -> list[Event]:
+        """One step at ``t_ns``; the events of the step (with the phase each enters)."""
+        m, pilot, start = self._mission, self._pilot, self._start
+        t = t_ns / 1e9
+        events: list[Event] = []
+        if m.land_s and t >= m.land_s:
+            if self.phase != "land":
+                events.append(self._enter(t_ns, "land", "landing"))
+            x, y, _ = truth.position
+            pilot.target = (x, y, start[2] - 0.05)
+            if truth.on_ground:
+                pilot.armed = False
+            return events
+        if t < m.takeoff_s:
+            return events
+        if self.phase == "idle":
+            pilot.armed = True
+            pilot.target = (start[0], start[1], start[2] + m.takeoff_height_m)
+            pilot.target_yaw = self._yaw
+            events.append(self._enter(t_ns, "takeoff", f"take-off to {m.takeoff_height_m:.2f} m"))
+        if m.kind == "waypoints" and t >= m.cnn_enable_s:
+            index = min(int((t - m.cnn_enable_s) / m.waypoint_period_s), len(m.waypoints_m) - 1)
+            if index != self._waypoint:
+                self._waypoint = index
+                pilot.target = m.waypoints_m[index]
+                # The first waypoint starts the phase; its line is the phase's detail.
+                entered = None if self.phase == "waypoints" else "waypoints"
+                self.phase = "waypoints"
+                events.append(Event(t_ns, "info", f"waypoint {index}: {m.waypoints_m[index]}",
+                                    entered))
+        elif m.kind == "follow" and t >= m.cnn_enable_s:
+            if self.phase != "follow":
+                events.append(self._enter(t_ns, "follow", "follow enabled (CNN output enabled)"))
+            pilot.target, pilot.target_yaw = follow_target(*self._head(t_ns))
+        return events
+
+    def _enter(self, t_ns: int, phase: str, message: str) -> Event:
+        self.phase = phase
+        return Event(t_ns, "info", message, phase)  # type: ignore[arg-type]
 
 
 def _allocation_matrix(params: AirframeParams, yaw_arm_m: tuple[float, ...]) -> np.ndarray:

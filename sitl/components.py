@@ -1,0 +1,125 @@
+"""What one flight is made of, built from its scenario: :func:`build`.
+
+The airframe, its sensors, the room's subject, the pilot (the flight stack on the simulated
+STM32, or the truth-fed test pilot, or none), the UART between STM32 and GAP8, and what
+plays the GAP8 (a perception node process, the truth-fed oracle, or nothing). The world
+(:mod:`sitl.world`) schedules them.
+
+Randomness: one run seed; each component draws its own generator from
+``SeedSequence(seed).spawn(...)`` in the fixed order of :data:`RNG_STREAMS`, so adding a
+component at the end never changes the noise of the others.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from link.endpoint import Endpoint
+from link.ids import GAP8_COMPONENT, SYSTEM_ID
+from link.wire import SimWire
+from perception.channel import NodeConfig
+from sitl.airframe import Airframe, AirframeParams
+from sitl.clock import period_ns
+from sitl.gap8 import NodeProcess
+from sitl.linklog import TappedEnd
+from sitl.oracle import OracleGap8
+from sitl.scenario import Scenario
+from sitl.scene.behaviour import Behaviour
+from sitl.scene.camera import DEFAULT_CAMERA, CameraModel
+from sitl.scene.subject import SubjectSpec, builtin_subject
+from sitl.sensors import Flow, Imu, Range
+from sitl.stm32 import SIM_EPOCH_UNIX_NS, Stm32
+from sitl.testpilot import TestMission, TestPilot
+from sitl.truth import Vec3
+
+#: Generator streams spawned from the run seed, in this order (append only).
+RNG_STREAMS = ("imu", "flow", "range", "wire", "perception")
+#: Who flies: the scenario's choice, the flight stack, the test pilot, or nobody.
+PILOTS = ("scenario", "flight", "test", None)
+
+
+@dataclass
+class Components:
+    """One flight's parts (module docstring). ``stm32`` is set for the flight stack,
+    ``pilot`` and ``mission`` for the test pilot; ``oracle`` or ``perception`` (with
+    ``node``) play the GAP8 in a follow mission flown by the flight stack. ``pwm``: the
+    motor command to start with (hover, settled, without a pilot)."""
+
+    params: AirframeParams
+    airframe: Airframe
+    imu: Imu
+    flow: Flow
+    range: Range
+    subject: SubjectSpec
+    behaviour: Behaviour
+    wire: SimWire
+    gap8_rx: TappedEnd
+    gap8: Endpoint
+    camera: CameraModel
+    camera_rng: np.random.Generator
+    pwm: tuple[int, int, int, int]
+    stm32: Stm32 | None = None
+    pilot: TestPilot | None = None
+    mission: TestMission | None = None
+    oracle: OracleGap8 | None = None
+    perception: NodeConfig | None = None
+    node: NodeProcess | None = None
+    own_node: bool = False
+
+
+def build(scenario: Scenario, pilot: str | None, perception: NodeConfig | None,
+          node: NodeProcess | None, tap_link: bool,
+          head: Callable[[int], tuple[Vec3, float]]) -> Components:
+    """The parts of a flight of ``scenario``. ``pilot``: one of :data:`PILOTS`;
+    ``perception``: the CNN node's configuration (None: the oracle), used only for a
+    follow mission flown by the flight stack, with ``node`` or a node started here
+    (``own_node``; it is not reset yet: the world does that last); ``tap_link``: keep the
+    UART's bytes for the log; ``head``: the subject's head (world, m) and facing yaw (rad)
+    at a time (ns), for the test pilot's follow mission."""
+    if pilot not in PILOTS:
+        raise ValueError(f"pilot must be one of {PILOTS}, got {pilot!r}")
+    pilot = scenario.flight.pilot if pilot == "scenario" else pilot
+    rngs = dict(zip(RNG_STREAMS, (np.random.default_rng(s) for s in
+                                  np.random.SeedSequence(scenario.seed).spawn(len(RNG_STREAMS)))))
+    params = AirframeParams()
+    airframe = Airframe(params, dt_s=period_ns(scenario.physics_rate_hz) / 1e9,
+                        position=scenario.drone.position_m, yaw=scenario.drone.yaw_rad)
+    wire = SimWire(scenario.link.baud, scenario.link.faults(),
+                   seed=int(rngs["wire"].integers(2**63)))
+    gap8_rx = TappedEnd(wire.b, keep=tap_link)
+    parts = Components(
+        params=params, airframe=airframe, imu=Imu(scenario.sensors.imu, rngs["imu"]),
+        flow=Flow(scenario.sensors.flow, rngs["flow"]),
+        range=Range(scenario.sensors.range, rngs["range"]),
+        subject=builtin_subject(scenario.subject.id), behaviour=scenario.behaviour(),
+        wire=wire, gap8_rx=gap8_rx,
+        gap8=Endpoint(gap8_rx, system_id=SYSTEM_ID, component_id=GAP8_COMPONENT,
+                      clock=lambda: wire.now_ns,
+                      unix_time_ns=lambda: SIM_EPOCH_UNIX_NS + wire.now_ns),
+        camera=CameraModel(DEFAULT_CAMERA), camera_rng=rngs["perception"], pwm=(0, 0, 0, 0))
+    if pilot == "flight":
+        parts.stm32 = Stm32(scenario, wire, tap_link=tap_link)
+        if scenario.mission.kind == "follow":
+            _add_gap8(parts, perception, node)
+    elif pilot == "test":
+        parts.pilot = TestPilot(params)
+        parts.mission = TestMission(scenario, parts.pilot, head)
+    elif pilot is None:
+        hover = airframe.hover_pwm()
+        parts.pwm = (hover, hover, hover, hover)
+        airframe.settle_motors(parts.pwm)
+    return parts
+
+
+def _add_gap8(parts: Components, perception: NodeConfig | None,
+              node: NodeProcess | None) -> None:
+    """The GAP8 of a follow mission: the CNN node, or the truth-fed oracle."""
+    if perception is None:
+        parts.oracle = OracleGap8(parts.gap8)
+        return
+    parts.perception = perception
+    parts.own_node = node is None
+    parts.node = NodeProcess() if node is None else node

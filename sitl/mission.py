@@ -1,0 +1,37 @@
+"""The mission as the world keeps track of it: the phase it is in (for ``/mission/phase``)
+and where a follow mission wants the drone (truth, for the test pilot and the summary)."""
+
+from __future__ import annotations
+
+import math
+
+from flight.follow import FollowConfig
+from sitl.truth import Vec3
+
+#: The paper's follow distance: 1.3 m in front of the subject (docs/reference.md §5), as the
+#: flight stack flies it; written to the log's metadata for the analysis tools.
+FOLLOW_DISTANCE_M = FollowConfig().distance_m
+
+
+class MissionPhases:
+    """The current phase (one of ``sitl.schemas.MISSION_PHASES``; None before the flight).
+    ``crashed`` is for good: what the commander decides after the world saw a crash
+    (landing, say) is not a phase of the mission."""
+
+    def __init__(self) -> None:
+        self.phase: str | None = None
+
+    def enter(self, phase: str) -> bool:
+        """Enter ``phase``; True if that is a change (to be logged)."""
+        if phase == self.phase or self.phase == "crashed":
+            return False
+        self.phase = phase
+        return True
+
+
+def follow_target(head: Vec3, yaw: float) -> tuple[Vec3, float]:
+    """Where the follower should be for a head at ``head`` (world, m) facing ``yaw`` (rad):
+    :data:`FOLLOW_DISTANCE_M` in front of it at eye level, and the yaw that faces it."""
+    hx, hy, hz = head
+    target = (hx + FOLLOW_DISTANCE_M * math.cos(yaw), hy + FOLLOW_DISTANCE_M * math.sin(yaw), hz)
+    return target, math.atan2(hy - target[1], hx - target[0])

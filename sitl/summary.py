@@ -1,0 +1,95 @@
+"""One flight's outcome (:class:`FlightSummary`) and the running score of the predictions
+the STM32 received (:class:`PredictionErrors`), from which its MAE comes."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from link.endpoint import Endpoint
+from sitl.truth import Vec3
+
+#: A base pose (x, y, z in m; phi in rad), as the CNN predicts it.
+BasePose = tuple[float, float, float, float]
+#: A frame's truth is kept this long after its capture (ns of simulated time) for its
+#: prediction to be matched: answers take the GAP8's 20.8 ms and a few ms of wire, and a
+#: frame that never gets one (dropped on the wire, a node that died) must not stay forever.
+CAPTURE_KEPT_NS = 1_000_000_000
+
+
+@dataclass
+class FlightSummary:
+    """One flight's outcome. ``mae``: mean absolute error of the predictions the STM32
+    received against the truth at their capture time (x, y, z in m; phi in rad, wrapped),
+    None without predictions; ``final_*_error_m``: the drone's distance from the follow
+    target (1.3 m in front of the subject's head, at eye level; truth) at the end, None
+    without a follow mission; ``link_errors``: frames lost or rejected on the wire, both
+    directions (CRC errors, sequence gaps, signature rejects, unknown ids)."""
+
+    scenario: str
+    seed: int
+    model: str
+    duration_s: float
+    wall_s: float
+    realtime_factor: float
+    messages: int
+    log: str | None
+    final_position_m: Vec3
+    crashed: bool
+    mae: dict[str, float] | None = None
+    final_horizontal_error_m: float | None = None
+    final_vertical_error_m: float | None = None
+    frames: int = 0
+    frames_dropped: int = 0
+    link_errors: int = 0
+    perception_failure: str | None = None
+
+
+class PredictionErrors:
+    """The sums of |prediction − truth at capture| over the valid predictions that matched
+    a captured frame (by capture time, ns), per axis: x, y, z (m) and phi (rad, wrapped to
+    [0, π])."""
+
+    def __init__(self) -> None:
+        self._truth_at_capture: dict[int, BasePose] = {}
+        self._abs_error_sum = [0.0, 0.0, 0.0, 0.0]
+        self.matched = 0
+
+    def captured(self, t_ns: int, truth: BasePose) -> None:
+        """A frame captured at ``t_ns`` with the subject truly at ``truth`` (base)."""
+        kept = self._truth_at_capture
+        kept[t_ns] = truth
+        # Captures come in time order, so the oldest are first: drop those past matching.
+        while next(iter(kept)) < t_ns - CAPTURE_KEPT_NS:
+            del kept[next(iter(kept))]
+
+    def predicted(self, capture_ns: int, x: float, y: float, z: float, phi: float) -> None:
+        """A valid prediction for the frame captured at ``capture_ns``; one that matches
+        no kept capture, or has a non-finite value, is not scored."""
+        truth = self._truth_at_capture.pop(capture_ns, None)
+        if truth is None or not all(map(math.isfinite, (x, y, z, phi))):
+            return
+        tx, ty, tz, tphi = truth
+        sums = self._abs_error_sum
+        sums[0] += abs(x - tx)
+        sums[1] += abs(y - ty)
+        sums[2] += abs(z - tz)
+        sums[3] += abs(math.remainder(abs(phi - tphi), math.tau))
+        self.matched += 1
+
+    def mae(self) -> dict[str, float] | None:
+        """Mean absolute error per axis (x, y, z, phi), None before any match."""
+        if not self.matched:
+            return None
+        return {axis: total / self.matched
+                for axis, total in zip(("x", "y", "z", "phi"), self._abs_error_sum)}
+
+
+def link_errors(*endpoints: Endpoint) -> int:
+    """Frames the ``endpoints`` lost or rejected: CRC errors, sequence gaps, signature
+    rejects and unknown message ids."""
+    total = 0
+    for endpoint in endpoints:
+        d = endpoint.stats.as_dict()
+        total += d["crc_errors"] + d["seq_gaps"] + d["signature_rejects"] + d["unknown_ids"]
+    return total

@@ -1,0 +1,220 @@
+"""The flight log as the world writes it: every topic of ``sitl.schemas.TOPICS``, each
+written here and nowhere else, from the world's own objects (sensor samples, the truth,
+the flight app's state, link taps). :class:`WorldLog` decides what a message holds;
+:class:`sitl.flightlog.FlightLogWriter` under it writes the MCAP file.
+
+The log time of every message is the tick that writes it; a message's own time stamp
+(``t_ns``, ``timestamp``) is when what it describes happened, which for a commander event
+is the tick it came from and for a camera frame its capture.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from flight.app import FlightApp
+from flight.commander import Event
+from link.dialect import statefly as mavlink
+from link.endpoint import Endpoint
+from sitl import schemas
+from sitl.flightlog import FlightLogWriter
+from sitl.linklog import TappedEnd
+from sitl.rotation import yaw_quat
+from sitl.scene.camera import window
+from sitl.scene.snapshot import Scene, scene_update
+from sitl.sensors import FlowSample, ImuSample, RangeSample
+from sitl.testpilot import TestPilot
+from sitl.truth import DroneTruth, Vec3
+
+IDENTITY_Q = (1.0, 0.0, 0.0, 0.0)
+#: /scene is sent when the person moves, and at least this often (ns).
+SCENE_REFRESH_NS = 1_000_000_000
+#: A flight event's level (flight.commander.Event) as a foxglove.Log level.
+LEVELS = {"info": schemas.LogLevel.INFO, "warning": schemas.LogLevel.WARNING,
+          "error": schemas.LogLevel.ERROR}
+_MODELS = {v: k.removeprefix("STATEFLY_MODEL_").lower() for k, v in vars(mavlink).items()
+           if k.startswith("STATEFLY_MODEL_") and isinstance(v, int)}
+
+
+class WorldLog:
+    """One flight's log at ``path`` (``metadata`` as :class:`FlightLogWriter` wants it);
+    IMU samples go out ``imu_batch`` to a message."""
+
+    def __init__(self, path: str | Path, metadata: dict[str, Any], imu_batch: int) -> None:
+        self.writer = FlightLogWriter(path, metadata)
+        self._write = self.writer.write
+        self._imu_batch: list[ImuSample] = []
+        self._imu_batch_size = imu_batch
+        self._room_logged = False
+        self._scene_pose: object = None
+        self._scene_refresh_ns = 0
+
+    @property
+    def path(self) -> Path:
+        return self.writer.path
+
+    @property
+    def messages_written(self) -> int:
+        return self.writer.messages_written
+
+    def close(self) -> None:
+        """Finish the file; closing twice is harmless."""
+        self.writer.close()
+
+    # -- sensors and truth ------------------------------------------------------------------
+
+    def imu(self, t_ns: int, sample: ImuSample) -> None:
+        batch = self._imu_batch
+        batch.append(sample)
+        if len(batch) >= self._imu_batch_size:
+            self._write("/sensors/imu", t_ns, {
+                "t_ns": [b.t_ns for b in batch], "gyro": [b.gyro for b in batch],
+                "accel": [b.accel for b in batch]})
+            batch.clear()
+
+    def flow(self, t_ns: int, sample: FlowSample) -> None:
+        self._write("/sensors/flow", t_ns, {"t_ns": t_ns, "dpixel_x": sample.dpixel_x,
+                                            "dpixel_y": sample.dpixel_y, "dt_s": sample.dt_s})
+
+    def range(self, t_ns: int, sample: RangeSample | None) -> None:
+        """A ToF reading, or none (out of range: ``distance_m`` null)."""
+        self._write("/sensors/range", t_ns, {
+            "t_ns": t_ns, "distance_m": None if sample is None else sample.distance_m})
+
+    def truth(self, t_ns: int, truth: DroneTruth, head: Vec3, head_yaw: float) -> None:
+        """The mocap's view: the drone (pose, twist, world→drone) and the subject's head."""
+        write = self._write
+        write("/truth/drone", t_ns, schemas.pose_in_frame(t_ns, "world", truth.position,
+                                                          truth.quaternion))
+        write("/truth/state", t_ns, {
+            "velocity": truth.velocity, "body_rates": truth.body_rates, "euler": truth.euler,
+            "specific_force": truth.specific_force, "on_ground": truth.on_ground})
+        write("/tf", t_ns, schemas.frame_transform(t_ns, "world", "drone", truth.position,
+                                                   truth.quaternion))
+        write("/truth/subject", t_ns, schemas.pose_in_frame(t_ns, "world", head,
+                                                            yaw_quat(head_yaw)))
+
+    def camera_mount(self, t_ns: int, offset: Vec3) -> None:
+        """drone→camera on /tf: the fixed mount, once."""
+        self._write("/tf", t_ns, schemas.frame_transform(t_ns, "drone", "camera", offset,
+                                                         IDENTITY_Q))
+
+    def scene(self, t_ns: int, pose: object, scene: Callable[[], Scene]) -> None:
+        """/scene and world→subject for the person in ``pose`` (any value that compares
+        equal when the person has not moved), built by ``scene()`` only when sent.
+        Entities persist until replaced: the person is re-sent when it moved, and once a
+        second anyway so that a viewer opening the log mid-way soon has it."""
+        if pose == self._scene_pose and t_ns < self._scene_refresh_ns:
+            return
+        self._scene_pose = pose
+        self._scene_refresh_ns = t_ns + SCENE_REFRESH_NS
+        snapshot = scene()
+        first = not self._room_logged
+        self._room_logged = True
+        self._write("/scene", t_ns, scene_update(snapshot, t_ns, room=first))
+        x, y, _ = snapshot.head_position
+        self._write("/tf", t_ns, schemas.frame_transform(t_ns, "world", "subject", (x, y, 0.0),
+                                                         yaw_quat(snapshot.head_yaw)))
+
+    # -- the pilots -------------------------------------------------------------------------
+
+    def flight_stack(self, t_ns: int, app: FlightApp, thrust_n: tuple[float, ...]) -> None:
+        """The STM32's state: estimate, setpoint, motors (with the true thrusts) and, while
+        following, the follow target."""
+        write = self._write
+        state = app.state
+        if state is not None:
+            write("/estimate/state", t_ns, {
+                "roll": state.euler[0], "pitch": state.euler[1], "yaw": state.euler[2],
+                "position": state.position, "velocity": state.velocity,
+                "attitude_var": state.attitude_var, "position_var": state.position_var,
+                "velocity_var": state.velocity_var})
+        sp = app.setpoint
+        write("/control/setpoint", t_ns, {
+            "mode": app.commander.phase, "position": sp.position, "velocity": sp.velocity,
+            "yaw": sp.yaw, "yaw_rate": sp.yaw_rate})
+        write("/control/motors", t_ns, {"pwm": app.motors.pwm, "thrust_n": thrust_n})
+        target = app.follower.target
+        if target is not None and app.commander.phase == "follow":
+            write("/follow/target", t_ns, schemas.pose_in_frame(t_ns, "world", target,
+                                                                IDENTITY_Q))
+
+    def test_pilot(self, t_ns: int, pwm: tuple[int, ...], thrust_n: tuple[float, ...],
+                   pilot: TestPilot | None) -> None:
+        """The motors (PWM and true thrusts) and the test pilot's setpoint, if it flies."""
+        self._write("/control/motors", t_ns, {"pwm": pwm, "thrust_n": thrust_n})
+        if pilot is not None:
+            self._write("/control/setpoint", t_ns, {
+                "mode": "position" if pilot.armed else "idle", "position": pilot.target,
+                "velocity": None, "yaw": pilot.target_yaw, "yaw_rate": None})
+
+    # -- perception -------------------------------------------------------------------------
+
+    def camera_image(self, t_ns: int, frame: np.ndarray) -> None:
+        """The window of a camera frame (the part the CNN sees), captured at ``t_ns``."""
+        self._write("/camera/image", t_ns, schemas.raw_image_mono8(t_ns, "camera",
+                                                                   window(frame)))
+
+    def perception_truth(self, t_ns: int, pose: tuple[float, float, float, float]) -> None:
+        """The true base pose (x, y, z m; phi rad) at the capture of a frame at ``t_ns``."""
+        x, y, z, phi = pose
+        self._write("/perception/truth", t_ns, {"x": x, "y": y, "z": z, "phi": phi,
+                                                "capture_time_ns": t_ns})
+
+    def prediction(self, t_ns: int, f: dict) -> None:
+        """A SUBJECT_POSE frame's fields, as the STM32 received it."""
+        pitch = f["pitch_input"]
+        self._write("/perception/prediction", t_ns, {
+            "x": f["x"], "y": f["y"], "z": f["z"], "phi": f["phi"],
+            "capture_time_ns": f["capture_time_usec"] * 1000,
+            "model": _MODELS.get(f["model"], str(f["model"])),
+            "pitch_input": None if math.isnan(pitch) else pitch,
+            "frame_seq": f["frame_seq"], "valid": bool(f["valid"])})
+
+    # -- the mission ------------------------------------------------------------------------
+
+    def event(self, t_ns: int, level: schemas.LogLevel, message: str, name: str,
+              stamp_ns: int | None = None) -> None:
+        """A line on /events from ``name`` (sitl, stm32), stamped ``stamp_ns`` (default
+        ``t_ns``)."""
+        self._write("/events", t_ns, schemas.log_line(t_ns if stamp_ns is None else stamp_ns,
+                                                      level, message, name))
+
+    def flight_event(self, t_ns: int, event: Event, name: str) -> None:
+        """A flight event (the commander's, or the test pilot's) on /events."""
+        self.event(t_ns, LEVELS[event.level], event.message, name, event.t_ns)
+
+    def phase(self, t_ns: int, stamp_ns: int, phase: str, detail: str, source: str) -> None:
+        """The mission entered ``phase`` at ``stamp_ns`` (/mission/phase)."""
+        self._write("/mission/phase", t_ns, {"t_ns": stamp_ns, "phase": phase,
+                                             "detail": detail, "source": source})
+
+    # -- the link ---------------------------------------------------------------------------
+
+    def link(self, t_ns: int, to_gap8: TappedEnd, to_stm32: TappedEnd, stm32: Endpoint,
+             gap8: Endpoint, poses_rejected: int) -> None:
+        """/link/raw: the bytes each end received since the last call (``to_gap8``: the
+        GAP8's end); /link/stats: each receiver's counters and health, and the STM32's
+        implausible SUBJECT_POSE frames."""
+        self._link_raw(t_ns, "stm32_to_gap8", to_gap8)
+        self._link_raw(t_ns, "gap8_to_stm32", to_stm32)
+        self._write("/link/stats", t_ns, {
+            "gap8_to_stm32": {**stm32.stats.as_dict(), "up": stm32.is_up(),
+                              "poses_rejected": poses_rejected},
+            "stm32_to_gap8": {**gap8.stats.as_dict(), "up": gap8.is_up()}})
+
+    def _link_raw(self, t_ns: int, direction: str, tap: TappedEnd) -> None:
+        """The bytes ``tap``'s end received, with the arrival time of each delivery
+        chunk's last byte."""
+        if not tap.chunks:
+            return
+        self._write("/link/raw", t_ns, {
+            "direction": direction, "data": b"".join(d for _, d in tap.chunks),
+            "chunk_sizes": [len(d) for _, d in tap.chunks],
+            "arrival_ns": [arrival for arrival, _ in tap.chunks]})
+        tap.chunks.clear()
