@@ -342,9 +342,10 @@ class FlightLogWriter:
         self._mcap.add_metadata(METADATA_NAME, record)
         self._file.flush()
 
-    def write(self, topic: str, log_time_ns: int, message: dict[str, Any]) -> None:
-        """Logs ``message`` (a JSON-able dict) on ``topic`` at simulated time
-        ``log_time_ns`` (int ns ≥ 0). Unknown topic → ValueError."""
+    def write(self, topic: str, log_time_ns: int, message: Any) -> None:
+        """Logs ``message`` (a JSON-able dict, or a dataclass such as the typed messages of
+        :mod:`sitl.logmessages`) on ``topic`` at simulated time ``log_time_ns`` (int ns ≥ 0).
+        Unknown topic → ValueError."""
         if self._closed:
             raise ValueError(f"{self.path}: flight log is closed")
         channel_id = self._channel_ids.get(topic) or self._register(topic)

@@ -12,21 +12,26 @@ end receives is tapped (bytes and arrival times) for the ``/link/raw`` log
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 from flight.app import FlightApp, FlightConfig
 from flight.commander import Event, MissionPlan
 from flight.facing import FacingConfig
 from flight.follow import FollowConfig
+from link.dialect import statefly as mavlink
 from link.endpoint import Endpoint
 from link.ids import STM32_COMPONENT, SYSTEM_ID
 from link.wire import SimWire
 from sitl.linklog import TappedEnd
+from sitl.logmessages import PosePrediction
 from sitl.scenario import Scenario
 from sitl.sensors import FlowSample, ImuSample, RangeSample
 
 #: Unix time at simulated t = 0, for deterministic signing timestamps: 2026-01-01.
 SIM_EPOCH_UNIX_NS = 1_767_225_600 * 1_000_000_000
+_MODELS = {v: k.removeprefix("STATEFLY_MODEL_").lower() for k, v in vars(mavlink).items()
+           if k.startswith("STATEFLY_MODEL_") and isinstance(v, int)}
 
 
 def mission_plan(scenario: Scenario) -> MissionPlan:
@@ -49,9 +54,9 @@ class Stm32:
                              link=self.endpoint)
         #: Called with each commander event (a phase change or a note), at its tick.
         self.on_event: Callable[[Event], None] = _ignore
-        #: Called with the fields of each SUBJECT_POSE frame the STM32 received (the world
-        #: scores the valid ones against the truth at capture and logs them all).
-        self.on_pose: Callable[[dict], None] = _ignore
+        #: Called with each subject pose the STM32 received (the world scores the valid
+        #: ones against the truth at capture and logs them all).
+        self.on_pose: Callable[[PosePrediction], None] = _ignore
         # The sensor samples are flight.messages readings already (sitl.sensors), so they
         # go to the app's own inputs as they are: no copy and no extra call per sample.
         self.imu: Callable[[ImuSample], None] = self.app.imu
@@ -66,12 +71,20 @@ class Stm32:
                 self.on_event(event)
         if app.pose_frames:
             for frame in app.drain_poses():
-                self.on_pose(frame)
+                self.on_pose(received_pose(frame))
         return pwm
 
     @property
     def crashed(self) -> bool:
         return self.app.commander.phase == "crashed"
+
+
+def received_pose(f: dict) -> PosePrediction:
+    """A SUBJECT_POSE frame's fields as the log has them: ns, the model's name, no NaN pitch."""
+    pitch = f["pitch_input"]
+    return PosePrediction(f["x"], f["y"], f["z"], f["phi"], f["capture_time_usec"] * 1000,
+                          _MODELS.get(f["model"], str(f["model"])),
+                          None if math.isnan(pitch) else pitch, f["frame_seq"], bool(f["valid"]))
 
 
 def _ignore(_: object) -> None:

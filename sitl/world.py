@@ -56,6 +56,7 @@ from sitl import components, schemas
 from sitl.clock import LockstepClock, period_ns
 from sitl.crash import obstacle_hit, tipped_over
 from sitl.gap8 import Gap8Bridge, NodeProcess
+from sitl.logmessages import MissionPhase, PosePrediction
 from sitl.mission import FOLLOW_DISTANCE_M, MissionPhases, follow_target
 from sitl.scenario import Scenario
 from sitl.scene.camera import DEFAULT_CAMERA, camera_pose
@@ -289,13 +290,12 @@ class World:
         if event.phase is not None:
             self._enter_phase(event.t_ns, event.phase, event.message, "stm32")
 
-    def _pose_received(self, frame: dict) -> None:
-        """A SUBJECT_POSE frame the STM32 received: logged, and scored if valid."""
+    def _pose_received(self, pose: PosePrediction) -> None:
+        """A subject pose the STM32 received: logged, and scored if valid."""
         if self.log is not None:
-            self.log.prediction(self.clock.now_ns, frame)
-        if frame["valid"]:
-            self._errors.predicted(frame["capture_time_usec"] * 1000, frame["x"], frame["y"],
-                                   frame["z"], frame["phi"])
+            self.log.prediction(self.clock.now_ns, pose)
+        if pose.valid:
+            self._errors.predicted(pose.capture_time_ns, pose.x, pose.y, pose.z, pose.phi)
 
     def _gap8_link(self, t_ns: int) -> None:
         """The GAP8 side reads what arrived (STATE frames) and says it is alive: the node
@@ -382,7 +382,7 @@ class World:
         """The mission is in ``phase`` from ``t_ns`` on: logged once per change on
         /mission/phase, at the current tick."""
         if self._phases.enter(phase) and self.log is not None:
-            self.log.phase(self.clock.now_ns, t_ns, phase, detail, source)
+            self.log.phase(self.clock.now_ns, MissionPhase(t_ns, phase, detail, source))
 
     def _event(self, t_ns: int, level: schemas.LogLevel, message: str) -> None:
         if self.log is not None:

@@ -10,7 +10,6 @@ is the tick it came from and for a camera frame its capture.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -19,8 +18,8 @@ import numpy as np
 
 from flight.app import FlightApp
 from flight.commander import Event
-from link.dialect import statefly as mavlink
 from link.endpoint import Endpoint
+from sitl import logmessages as lm
 from sitl import schemas
 from sitl.flightlog import FlightLogWriter
 from sitl.linklog import TappedEnd
@@ -37,8 +36,6 @@ SCENE_REFRESH_NS = 1_000_000_000
 #: A flight event's level (flight.commander.Event) as a foxglove.Log level.
 LEVELS = {"info": schemas.LogLevel.INFO, "warning": schemas.LogLevel.WARNING,
           "error": schemas.LogLevel.ERROR}
-_MODELS = {v: k.removeprefix("STATEFLY_MODEL_").lower() for k, v in vars(mavlink).items()
-           if k.startswith("STATEFLY_MODEL_") and isinstance(v, int)}
 
 
 class WorldLog:
@@ -72,28 +69,26 @@ class WorldLog:
         batch = self._imu_batch
         batch.append(sample)
         if len(batch) >= self._imu_batch_size:
-            self._write("/sensors/imu", t_ns, {
-                "t_ns": [b.t_ns for b in batch], "gyro": [b.gyro for b in batch],
-                "accel": [b.accel for b in batch]})
+            self._write("/sensors/imu", t_ns, lm.ImuBatch(
+                [b.t_ns for b in batch], [b.gyro for b in batch], [b.accel for b in batch]))
             batch.clear()
 
     def flow(self, t_ns: int, sample: FlowSample) -> None:
-        self._write("/sensors/flow", t_ns, {"t_ns": t_ns, "dpixel_x": sample.dpixel_x,
-                                            "dpixel_y": sample.dpixel_y, "dt_s": sample.dt_s})
+        self._write("/sensors/flow", t_ns, lm.FlowSample(t_ns, sample.dpixel_x, sample.dpixel_y,
+                                                         sample.dt_s))
 
     def range(self, t_ns: int, sample: RangeSample | None) -> None:
         """A ToF reading, or none (out of range: ``distance_m`` null)."""
-        self._write("/sensors/range", t_ns, {
-            "t_ns": t_ns, "distance_m": None if sample is None else sample.distance_m})
+        self._write("/sensors/range", t_ns, lm.RangeSample(
+            t_ns, None if sample is None else sample.distance_m))
 
     def truth(self, t_ns: int, truth: DroneTruth, head: Vec3, head_yaw: float) -> None:
         """The mocap's view: the drone (pose, twist, world→drone) and the subject's head."""
         write = self._write
         write("/truth/drone", t_ns, schemas.pose_in_frame(t_ns, "world", truth.position,
                                                           truth.quaternion))
-        write("/truth/state", t_ns, {
-            "velocity": truth.velocity, "body_rates": truth.body_rates, "euler": truth.euler,
-            "specific_force": truth.specific_force, "on_ground": truth.on_ground})
+        write("/truth/state", t_ns, lm.DroneState(truth.velocity, truth.body_rates, truth.euler,
+                                                  truth.specific_force, truth.on_ground))
         write("/tf", t_ns, schemas.frame_transform(t_ns, "world", "drone", truth.position,
                                                    truth.quaternion))
         write("/truth/subject", t_ns, schemas.pose_in_frame(t_ns, "world", head,
@@ -129,16 +124,14 @@ class WorldLog:
         write = self._write
         state = app.state
         if state is not None:
-            write("/estimate/state", t_ns, {
-                "roll": state.euler[0], "pitch": state.euler[1], "yaw": state.euler[2],
-                "position": state.position, "velocity": state.velocity,
-                "attitude_var": state.attitude_var, "position_var": state.position_var,
-                "velocity_var": state.velocity_var})
+            roll, pitch, yaw = state.euler
+            write("/estimate/state", t_ns, lm.EstimatorState(
+                roll, pitch, yaw, state.position, state.velocity, state.attitude_var,
+                state.position_var, state.velocity_var))
         sp = app.setpoint
-        write("/control/setpoint", t_ns, {
-            "mode": app.commander.phase, "position": sp.position, "velocity": sp.velocity,
-            "yaw": sp.yaw, "yaw_rate": sp.yaw_rate})
-        write("/control/motors", t_ns, {"pwm": app.motors.pwm, "thrust_n": thrust_n})
+        write("/control/setpoint", t_ns, lm.Setpoint(app.commander.phase, sp.position,
+                                                     sp.velocity, sp.yaw, sp.yaw_rate))
+        write("/control/motors", t_ns, lm.Motors(app.motors.pwm, thrust_n))
         target = app.follower.target
         if target is not None and app.commander.phase == "follow":
             write("/follow/target", t_ns, schemas.pose_in_frame(t_ns, "world", target,
@@ -147,11 +140,11 @@ class WorldLog:
     def test_pilot(self, t_ns: int, pwm: tuple[int, ...], thrust_n: tuple[float, ...],
                    pilot: TestPilot | None) -> None:
         """The motors (PWM and true thrusts) and the test pilot's setpoint, if it flies."""
-        self._write("/control/motors", t_ns, {"pwm": pwm, "thrust_n": thrust_n})
+        self._write("/control/motors", t_ns, lm.Motors(pwm, thrust_n))
         if pilot is not None:
-            self._write("/control/setpoint", t_ns, {
-                "mode": "position" if pilot.armed else "idle", "position": pilot.target,
-                "velocity": None, "yaw": pilot.target_yaw, "yaw_rate": None})
+            self._write("/control/setpoint", t_ns, lm.Setpoint(
+                "position" if pilot.armed else "idle", pilot.target, None, pilot.target_yaw,
+                None))
 
     # -- perception -------------------------------------------------------------------------
 
@@ -163,18 +156,11 @@ class WorldLog:
     def perception_truth(self, t_ns: int, pose: tuple[float, float, float, float]) -> None:
         """The true base pose (x, y, z m; phi rad) at the capture of a frame at ``t_ns``."""
         x, y, z, phi = pose
-        self._write("/perception/truth", t_ns, {"x": x, "y": y, "z": z, "phi": phi,
-                                                "capture_time_ns": t_ns})
+        self._write("/perception/truth", t_ns, lm.PoseTruth(x, y, z, phi, t_ns))
 
-    def prediction(self, t_ns: int, f: dict) -> None:
-        """A SUBJECT_POSE frame's fields, as the STM32 received it."""
-        pitch = f["pitch_input"]
-        self._write("/perception/prediction", t_ns, {
-            "x": f["x"], "y": f["y"], "z": f["z"], "phi": f["phi"],
-            "capture_time_ns": f["capture_time_usec"] * 1000,
-            "model": _MODELS.get(f["model"], str(f["model"])),
-            "pitch_input": None if math.isnan(pitch) else pitch,
-            "frame_seq": f["frame_seq"], "valid": bool(f["valid"])})
+    def prediction(self, t_ns: int, pose: lm.PosePrediction) -> None:
+        """A subject pose as the STM32 received it."""
+        self._write("/perception/prediction", t_ns, pose)
 
     # -- the mission ------------------------------------------------------------------------
 
@@ -189,10 +175,9 @@ class WorldLog:
         """A flight event (the commander's, or the test pilot's) on /events."""
         self.event(t_ns, LEVELS[event.level], event.message, name, event.t_ns)
 
-    def phase(self, t_ns: int, stamp_ns: int, phase: str, detail: str, source: str) -> None:
-        """The mission entered ``phase`` at ``stamp_ns`` (/mission/phase)."""
-        self._write("/mission/phase", t_ns, {"t_ns": stamp_ns, "phase": phase,
-                                             "detail": detail, "source": source})
+    def phase(self, t_ns: int, change: lm.MissionPhase) -> None:
+        """The mission entered a phase (/mission/phase)."""
+        self._write("/mission/phase", t_ns, change)
 
     # -- the link ---------------------------------------------------------------------------
 
@@ -203,18 +188,17 @@ class WorldLog:
         implausible SUBJECT_POSE frames."""
         self._link_raw(t_ns, "stm32_to_gap8", to_gap8)
         self._link_raw(t_ns, "gap8_to_stm32", to_stm32)
-        self._write("/link/stats", t_ns, {
-            "gap8_to_stm32": {**stm32.stats.as_dict(), "up": stm32.is_up(),
-                              "poses_rejected": poses_rejected},
-            "stm32_to_gap8": {**gap8.stats.as_dict(), "up": gap8.is_up()}})
+        self._write("/link/stats", t_ns, lm.LinkStats(
+            lm.Stm32Receiver(**stm32.stats.as_dict(), up=stm32.is_up(),
+                             poses_rejected=poses_rejected),
+            lm.LinkReceiver(**gap8.stats.as_dict(), up=gap8.is_up())))
 
     def _link_raw(self, t_ns: int, direction: str, tap: TappedEnd) -> None:
         """The bytes ``tap``'s end received, with the arrival time of each delivery
         chunk's last byte."""
         if not tap.chunks:
             return
-        self._write("/link/raw", t_ns, {
-            "direction": direction, "data": b"".join(d for _, d in tap.chunks),
-            "chunk_sizes": [len(d) for _, d in tap.chunks],
-            "arrival_ns": [arrival for arrival, _ in tap.chunks]})
+        self._write("/link/raw", t_ns, lm.LinkBytes(
+            direction, b"".join(d for _, d in tap.chunks), [len(d) for _, d in tap.chunks],
+            [arrival for arrival, _ in tap.chunks]))
         tap.chunks.clear()

@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import jsonschema
 import mcap.records
 import numpy as np
 import pytest
@@ -172,8 +173,7 @@ def test_sample_message_as_logged_matches_its_schema(topic):
     validate(json.loads(to_json(SAMPLES[topic])), SCHEMAS[TOPICS[topic]], topic)
 
 
-def test_schemas_and_samples_pass_the_jsonschema_library_when_installed():
-    jsonschema = pytest.importorskip("jsonschema")  # not a dependency: checked where present
+def test_schemas_and_samples_pass_the_jsonschema_library():
     for topic, sample in SAMPLES.items():
         schema = SCHEMAS[TOPICS[topic]]
         jsonschema.Draft202012Validator.check_schema(schema)

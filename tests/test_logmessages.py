@@ -1,0 +1,92 @@
+"""The typed log messages: one per project schema, with the schema's fields, and a real
+flight's every message valid against its topic's schema (the jsonschema library)."""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from dataclasses import replace
+
+import jsonschema
+import pytest
+
+from perception.channel import NodeConfig
+from sitl import logmessages as lm
+from sitl.scenario import load_scenario
+from sitl.schemas import SCHEMAS, TOPICS
+from sitl.world import World
+from tools.logreader import open_log
+
+
+def _fields(cls: type) -> list[dataclasses.Field]:
+    return list(dataclasses.fields(cls))
+
+
+def _check_fields(cls: type, schema: dict, where: str) -> None:
+    """Every required property is a field and every field a property, recursively into
+    fields that are messages themselves."""
+    names = [f.name for f in _fields(cls)]
+    assert set(schema["required"]) <= set(names) <= set(schema["properties"]), where
+    hints = typing.get_type_hints(cls)
+    for name in names:
+        if dataclasses.is_dataclass(hints[name]):
+            _check_fields(hints[name], schema["properties"][name], f"{where}.{name}")
+
+
+def test_every_project_schema_has_its_message_class():
+    assert set(lm.MESSAGES) == {name for name in SCHEMAS if name.startswith("statefly.")}
+    for name, cls in lm.MESSAGES.items():
+        assert cls.SCHEMA == name and cls.__name__ == name.removeprefix("statefly.")
+
+
+@pytest.mark.parametrize("name", sorted(lm.MESSAGES))
+def test_message_fields_are_the_schema_properties(name):
+    cls, schema = lm.MESSAGES[name], SCHEMAS[name]
+    # A top-level message has every property (optional ones too), in a JSON object of
+    # the field order.
+    assert {f.name for f in _fields(cls)} == set(schema["properties"])
+    _check_fields(cls, schema, name)
+
+
+def test_a_message_is_encoded_as_its_fields_in_order():
+    from sitl.flightlog import to_json
+
+    stats = lm.LinkStats(lm.Stm32Receiver(1, 2, 3, 4, 5, 6, 7, True, 8),
+                         lm.LinkReceiver(9, 0, 0, 0, 0, 0, 0, False))
+    assert to_json(stats) == (
+        b'{"gap8_to_stm32":{"frames_ok":1,"crc_errors":2,"bytes_discarded":3,"resyncs":4,'
+        b'"signature_rejects":5,"seq_gaps":6,"unknown_ids":7,"up":true,"poses_rejected":8},'
+        b'"stm32_to_gap8":{"frames_ok":9,"crc_errors":0,"bytes_discarded":0,"resyncs":0,'
+        b'"signature_rejects":0,"seq_gaps":0,"unknown_ids":0,"up":false}}')
+    assert to_json(lm.RangeSample(5, float("nan"))) == b'{"t_ns":5,"distance_m":null}'
+    assert to_json(lm.LinkBytes("gap8_to_stm32", b"\x00\xff", [2], [7])) == (
+        b'{"direction":"gap8_to_stm32","data":"AP8=","chunk_sizes":[2],"arrival_ns":[7]}')
+
+
+def _keys_in_field_order(message: dict, cls: type, where: str) -> None:
+    names = [f.name for f in _fields(cls)]
+    assert list(message) == names, where
+    hints = typing.get_type_hints(cls)
+    for name in names:
+        if dataclasses.is_dataclass(hints[name]):
+            _keys_in_field_order(message[name], hints[name], f"{where}.{name}")
+
+
+@pytest.mark.parametrize("model", ["oracle", "stateful"])
+def test_every_message_of_a_flight_is_valid_against_its_schema(tmp_path, model):
+    scenario = replace(load_scenario("kneel"), duration_s=5.0)
+    perception = None if model == "oracle" else NodeConfig(model=model, seed=scenario.seed)
+    out = tmp_path / f"{model}.mcap"
+    World(scenario, out, perception=perception).run()
+    validators = {name: jsonschema.Draft202012Validator(schema)
+                  for name, schema in SCHEMAS.items()}
+    counts: dict[str, int] = {}
+    for topic, _, message in open_log(out).messages():
+        name = TOPICS[topic]
+        validators[name].validate(message)
+        if name in lm.MESSAGES:
+            _keys_in_field_order(message, lm.MESSAGES[name], topic)
+        counts[topic] = counts.get(topic, 0) + 1
+    expected = set(TOPICS) - ({"/camera/image"} if model == "oracle" else set())
+    assert set(counts) == expected
+    assert counts["/mission/phase"] == 4   # idle, takeoff, hover, follow
