@@ -90,7 +90,8 @@ def _default_log_path(scenario, model: str) -> Path:
 def _perception(args: argparse.Namespace, scenario):
     """The node's configuration (None: the truth-fed oracle GAP8 or no GAP8 at all)."""
     from perception.channel import NodeConfig
-    from sitl.gap8 import NAMED_MODELS, ORACLE
+    from perception.model_names import ORACLE
+    from sitl.gap8 import NAMED_MODELS
 
     if args.model == ORACLE or scenario.mission.kind != "follow":
         return None

@@ -8,8 +8,9 @@ import json
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
+from perception.model_names import ORACLE
 from sitl.config import ConfigError
-from sitl.gap8 import NAMED_MODELS, ORACLE, model_label
+from sitl.gap8 import NAMED_MODELS, model_label
 from sitl.scenario import Scenario, load_scenario
 from sitl.scene.subject import BUILTIN_SUBJECT_IDS
 

@@ -16,10 +16,11 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from perception.channel import NodeConfig
+from perception.model_names import ORACLE
 from sitl.campaign.grid import FlightSpec
 from sitl.children import watch_parent
 from sitl.config import ConfigError, one_line
-from sitl.gap8 import ORACLE, NodeFailed, NodeProcess
+from sitl.gap8 import NodeFailed, NodeProcess
 
 #: How long to wait for a Ray cluster's address to answer (s).
 RAY_CONNECT_TIMEOUT_S = 5.0

@@ -26,7 +26,7 @@ BATCH = 20
 @pytest.mark.process
 def test_two_processes_exchange_10000_frames_each_way_over_a_pty_pair():
     pty = PtyPair()
-    peer = subprocess.Popen([sys.executable, str(ROOT / "tests" / "pty_peer.py"),
+    peer = subprocess.Popen([sys.executable, str(ROOT / "tests" / "scripts" / "pty_peer.py"),
                              pty.slave_path, str(N_FRAMES)],
                             stdout=subprocess.PIPE, cwd=ROOT, text=True)
     assert peer.stdout.readline().strip() == "ready"

@@ -13,7 +13,7 @@ def test_the_flight_models_are_the_user_facing_three() -> None:
     assert names.FLIGHT_MODELS == ("stateful", "stateless", "oracle")
     assert (names.BASELINE, names.NEW) == ("stateless", "stateful")
     # The world's list of what can play the GAP8 is the same one (until it imports it).
-    assert gap8.NAMED_MODELS == names.FLIGHT_MODELS and gap8.ORACLE == names.ORACLE
+    assert gap8.NAMED_MODELS == names.FLIGHT_MODELS
 
 
 def test_shipped_flight_models_map_to_architectures_with_weights() -> None:

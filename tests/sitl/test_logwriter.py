@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import jsonschema
 import mcap.records
 import numpy as np
 import pytest
@@ -72,6 +73,8 @@ SAMPLES: dict[str, dict[str, Any]] = {
     "/link/raw": {"direction": "gap8_to_stm32", "data": bytes(range(40)),
                   "chunk_sizes": [16, 24], "arrival_ns": [T0, T0 + 2 * MS]},
     "/events": schemas.log_line(T0, schemas.LogLevel.INFO, "follow enabled", "commander"),
+    "/mission/phase": {"t_ns": T0, "phase": "follow",
+                       "detail": "follow enabled (CNN output enabled)", "source": "stm32"},
 }
 
 # --- a JSON Schema checker for the subset the schemas use ---------------------------------
@@ -171,8 +174,7 @@ def test_sample_message_as_logged_matches_its_schema(topic):
 
 
 @pytest.mark.slow
-def test_schemas_and_samples_pass_the_jsonschema_library_when_installed():
-    jsonschema = pytest.importorskip("jsonschema")  # not a dependency: checked where present
+def test_schemas_and_samples_pass_the_jsonschema_library():
     for topic, sample in SAMPLES.items():
         schema = SCHEMAS[TOPICS[topic]]
         jsonschema.Draft202012Validator.check_schema(schema)

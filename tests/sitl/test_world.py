@@ -3,15 +3,17 @@
 import signal
 import subprocess
 import sys
+import typing
 from dataclasses import replace
 from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
 
+from flight.commander import Phase
 from sitl.config import ConfigError
 from sitl.scenario import builtin_scenarios, load_scenario, parse_scenario
-from sitl.schemas import TOPICS
+from sitl.schemas import MISSION_PHASES, TOPICS
 from sitl.world import World
 from tools.logreader import open_log
 
@@ -20,7 +22,7 @@ ROOT = Path(__file__).resolve().parents[2]
 #: add the others).
 WORLD_TOPICS = {"/tf", "/truth/drone", "/truth/state", "/truth/subject", "/scene", "/sensors/imu",
                 "/sensors/flow", "/sensors/range", "/control/setpoint", "/control/motors",
-                "/events"}
+                "/events", "/mission/phase"}
 
 
 def fly(name: str, tmp_path: Path, seed: int | None = None, duration: float | None = None,
@@ -75,6 +77,50 @@ def test_kneel_follow_tracks_the_subject_down(tmp_path):
     assert 0.45 < standing[0] - kneeling[-1] < 0.65  # the head drops ~0.5-0.6 m
     drone_z = summary.final_position_m[2]
     assert abs(drone_z - kneeling[-1]) < 0.1  # the (truth-fed) follower came down with it
+    log = open_log(out)
+    phases = [(t, m["t_ns"], m["phase"], m["source"]) for _, t, m in log.messages("/mission/phase")]
+    assert [p for _, _, p, _ in phases] == ["idle", "takeoff", "follow"]
+    assert all(t == t_ns and source == "sitl" for t, t_ns, _, source in phases)
+    enabled = [t for _, t, m in log.messages("/events")
+               if m["message"] == "follow enabled (CNN output enabled)"]
+    assert enabled == [phases[2][0]] == [4_000_000_000]
+
+
+def test_mission_phases_are_the_commanders():
+    assert MISSION_PHASES == typing.get_args(Phase)
+
+
+def test_hitting_the_ceiling_is_a_crash_phase_for_good(tmp_path):
+    scenario = load_scenario("hover")
+    scenario = replace(scenario, room=replace(scenario.room, height_m=1.0),
+                       mission=replace(scenario.mission, takeoff_height_m=1.5))
+    out = tmp_path / "ceiling.mcap"
+    summary = World(scenario, out).run(5.0)
+    assert summary.crashed
+    log = open_log(out)
+    phases = [m for _, _, m in log.messages("/mission/phase")]
+    assert [m["phase"] for m in phases] == ["idle", "takeoff", "crashed"]
+    crash = phases[-1]
+    assert crash["detail"] == "world: the drone hit the ceiling" and crash["source"] == "sitl"
+    events = {m["message"]: m["timestamp"] for _, _, m in log.messages("/events")}
+    stamp = events["world: the drone hit the ceiling"]
+    assert crash["t_ns"] == stamp["sec"] * 1_000_000_000 + stamp["nsec"]
+
+
+def test_a_world_without_a_log_scores_and_keeps_nothing(tmp_path):
+    # The commander's events, the poses and the link bytes leave the STM32 at the tick they
+    # come, not in a log task: a world without a log scores the same predictions.
+    scenario = replace(load_scenario("kneel"), duration_s=6.0)
+    logged = World(scenario, tmp_path / "logged.mcap").run()
+    world = World(scenario)
+    assert not any(task.name.endswith(" log") for task in world.clock.tasks)
+    unlogged = world.run()
+    assert unlogged.mae is not None and unlogged.mae == logged.mae
+    assert unlogged.final_position_m == logged.final_position_m
+    app = world.stm32.app
+    assert app.commander.events == [] and app.pose_frames == []
+    assert world.stm32.rx.chunks == [] and world.gap8_rx.chunks == []
+    assert world.phase == "follow"
 
 
 def _payloads(path: Path):
@@ -97,7 +143,7 @@ def test_same_seed_same_log_different_seed_different_log(tmp_path):
 @pytest.mark.process
 def test_a_killed_run_leaves_a_recoverable_log(tmp_path):
     killed = tmp_path / "killed.mcap"
-    result = subprocess.run([sys.executable, str(ROOT / "tests" / "kill_at.py"), "kneel", "2",
+    result = subprocess.run([sys.executable, str(ROOT / "tests" / "scripts" / "kill_at.py"), "kneel", "2",
                              "5.0", str(killed)], cwd=ROOT, capture_output=True)
     assert result.returncode == -signal.SIGKILL
     # The same flight, not killed: what had been written before the kill at 5 s.
@@ -119,6 +165,8 @@ def test_waypoints_visit_every_corner(tmp_path):
         closest = min(((p["x"] - wx) ** 2 + (p["y"] - wy) ** 2 + (p["z"] - wz) ** 2) ** 0.5
                       for p in track)
         assert closest < 0.1
+    phases = [(t, m["phase"]) for _, t, m in open_log(out).messages("/mission/phase")]
+    assert phases == [(0, "idle"), (500_000_000, "takeoff"), (4_000_000_000, "waypoints")]
 
 
 @pytest.mark.parametrize("text, message", [

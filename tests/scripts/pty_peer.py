@@ -1,6 +1,6 @@
 """The GAP8 side of the two-process pty test: run as a separate OS process.
 
-Usage: python tests/pty_peer.py SLAVE_PATH N — sends N subject poses, receives N states,
+Usage: python tests/scripts/pty_peer.py SLAVE_PATH N — sends N subject poses, receives N states,
 prints "ready" once the port is open (pyserial flushes the input buffer on open, so the
 other side must not send before), then one JSON line with what it received.
 """

@@ -1,6 +1,6 @@
 """Fly a scenario and SIGKILL this very process at a given simulated time.
 
-Usage: python tests/kill_at.py SCENARIO SEED KILL_AT_S OUT.mcap — the flight is the one
+Usage: python tests/scripts/kill_at.py SCENARIO SEED KILL_AT_S OUT.mcap — the flight is the one
 ``sitl run`` would fly; the kill lands between two ticks, as a kill from outside would.
 """
 
