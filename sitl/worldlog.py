@@ -19,8 +19,8 @@ import numpy as np
 from flight.app import FlightApp
 from flight.commander import Event
 from link.endpoint import Endpoint
+from sitl import foxglove, schemas
 from sitl import logmessages as lm
-from sitl import schemas
 from sitl.flightlog import FlightLogWriter
 from sitl.linklog import TappedEnd
 from sitl.rotation import yaw_quat
@@ -85,18 +85,18 @@ class WorldLog:
     def truth(self, t_ns: int, truth: DroneTruth, head: Vec3, head_yaw: float) -> None:
         """The mocap's view: the drone (pose, twist, world→drone) and the subject's head."""
         write = self._write
-        write("/truth/drone", t_ns, schemas.pose_in_frame(t_ns, "world", truth.position,
+        write("/truth/drone", t_ns, foxglove.pose_in_frame(t_ns, "world", truth.position,
                                                           truth.quaternion))
         write("/truth/state", t_ns, lm.DroneState(truth.velocity, truth.body_rates, truth.euler,
                                                   truth.specific_force, truth.on_ground))
-        write("/tf", t_ns, schemas.frame_transform(t_ns, "world", "drone", truth.position,
+        write("/tf", t_ns, foxglove.frame_transform(t_ns, "world", "drone", truth.position,
                                                    truth.quaternion))
-        write("/truth/subject", t_ns, schemas.pose_in_frame(t_ns, "world", head,
+        write("/truth/subject", t_ns, foxglove.pose_in_frame(t_ns, "world", head,
                                                             yaw_quat(head_yaw)))
 
     def camera_mount(self, t_ns: int, offset: Vec3) -> None:
         """drone→camera on /tf: the fixed mount, once."""
-        self._write("/tf", t_ns, schemas.frame_transform(t_ns, "drone", "camera", offset,
+        self._write("/tf", t_ns, foxglove.frame_transform(t_ns, "drone", "camera", offset,
                                                          IDENTITY_Q))
 
     def scene(self, t_ns: int, pose: object, scene: Callable[[], Scene]) -> None:
@@ -113,7 +113,7 @@ class WorldLog:
         self._room_logged = True
         self._write("/scene", t_ns, scene_update(snapshot, t_ns, room=first))
         x, y, _ = snapshot.head_position
-        self._write("/tf", t_ns, schemas.frame_transform(t_ns, "world", "subject", (x, y, 0.0),
+        self._write("/tf", t_ns, foxglove.frame_transform(t_ns, "world", "subject", (x, y, 0.0),
                                                          yaw_quat(snapshot.head_yaw)))
 
     # -- the pilots -------------------------------------------------------------------------
@@ -134,7 +134,7 @@ class WorldLog:
         write("/control/motors", t_ns, lm.Motors(app.motors.pwm, thrust_n))
         target = app.follower.target
         if target is not None and app.commander.phase == "follow":
-            write("/follow/target", t_ns, schemas.pose_in_frame(t_ns, "world", target,
+            write("/follow/target", t_ns, foxglove.pose_in_frame(t_ns, "world", target,
                                                                 IDENTITY_Q))
 
     def test_pilot(self, t_ns: int, pwm: tuple[int, ...], thrust_n: tuple[float, ...],
@@ -150,7 +150,7 @@ class WorldLog:
 
     def camera_image(self, t_ns: int, frame: np.ndarray) -> None:
         """The window of a camera frame (the part the CNN sees), captured at ``t_ns``."""
-        self._write("/camera/image", t_ns, schemas.raw_image_mono8(t_ns, "camera",
+        self._write("/camera/image", t_ns, foxglove.raw_image_mono8(t_ns, "camera",
                                                                    window(frame)))
 
     def perception_truth(self, t_ns: int, pose: tuple[float, float, float, float]) -> None:
@@ -168,7 +168,7 @@ class WorldLog:
               stamp_ns: int | None = None) -> None:
         """A line on /events from ``name`` (sitl, stm32), stamped ``stamp_ns`` (default
         ``t_ns``)."""
-        self._write("/events", t_ns, schemas.log_line(t_ns if stamp_ns is None else stamp_ns,
+        self._write("/events", t_ns, foxglove.log_line(t_ns if stamp_ns is None else stamp_ns,
                                                       level, message, name))
 
     def flight_event(self, t_ns: int, event: Event, name: str) -> None:

@@ -11,7 +11,7 @@ The layering rule, lowest first; a package may import only the layers below it:
    it rests on), never on the flying world.
 4. ``sitl``: the world. ``flight``, ``link`` and ``perception``'s node side (it launches
    the node). ``sitl.scene`` rests only on ``sitl.rotation``, ``sitl.truth``,
-   ``sitl.schemas`` and ``link.argtypes``.
+   ``sitl.schemas``, ``sitl.foxglove`` and ``link.argtypes``.
 5. ``tools`` and ``bench``: on top; nothing below imports them, except that each CLI's
    ``bench`` command imports its benchmark. ``tools``' log readers read logs and never fly.
 
@@ -35,7 +35,7 @@ NODE_SIDE = ("perception.node", "perception.runtime", "perception.models",
              "perception.model_file", "perception.model_names", "perception.channel",
              "perception.quantize", "perception.weights")
 #: What the scene stack and perception's offline side may use of sitl beyond sitl.scene.
-SCENE_BASE = ("sitl.rotation", "sitl.truth", "sitl.schemas", "link.argtypes")
+SCENE_BASE = ("sitl.rotation", "sitl.truth", "sitl.schemas", "sitl.foxglove", "link.argtypes")
 #: The CLI modules whose `bench` command imports a benchmark.
 CLI_BENCH = {"link.cli": "bench.link", "sitl.cli": "bench.", "perception.cli": "bench.perception"}
 #: tools modules that fly or linearise the airframe on purpose (the rest only read logs).

@@ -16,7 +16,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from sitl import schemas
+from sitl import foxglove
 from sitl.scene.behaviour import Behaviour
 from sitl.scene.room import Room
 from sitl.scene.subject import RGB, Body, Capsule, SubjectPose, SubjectSpec, body
@@ -72,7 +72,7 @@ def scene_update(scene: Scene, t_ns: int, *, room: bool = True) -> dict[str, Any
         raise ValueError(f"t_ns must be >= 0 (foxglove time is unsigned), got {t_ns}")
     entities = [_room_entity(scene.room, t_ns)] if room else []
     entities.append(_subject_entity(scene, t_ns))
-    return schemas.scene_update(entities)
+    return foxglove.scene_update(entities)
 
 
 def _rgba(rgb: RGB, a: float = 1.0) -> tuple[float, float, float, float]:
@@ -81,7 +81,7 @@ def _rgba(rgb: RGB, a: float = 1.0) -> tuple[float, float, float, float]:
 
 def _sphere(centre: Vec3, radii: Vec3, q: Quat, rgb: RGB) -> dict[str, Any]:
     # SpherePrimitive.size is the diameter along each axis, so it also draws ellipsoids.
-    return schemas.sphere(centre, q, (2 * radii[0], 2 * radii[1], 2 * radii[2]), _rgba(rgb))
+    return foxglove.sphere(centre, q, (2 * radii[0], 2 * radii[1], 2 * radii[2]), _rgba(rgb))
 
 
 def _cylinder(k: Capsule) -> dict[str, Any]:
@@ -96,7 +96,7 @@ def _cylinder(k: Capsule) -> dict[str, Any]:
     q: Quat = (w / n, x / n, y / n, 0.0) if n > 1e-9 else (0.0, 1.0, 0.0, 0.0)
     r = max(k.radius_a, k.radius_b)
     centre = ((k.a[0] + k.b[0]) / 2, (k.a[1] + k.b[1]) / 2, (k.a[2] + k.b[2]) / 2)
-    return schemas.cylinder(centre, q, (2 * r, 2 * r, length), _rgba(k.rgb),
+    return foxglove.cylinder(centre, q, (2 * r, 2 * r, length), _rgba(k.rgb),
                             bottom_scale=k.radius_a / r, top_scale=k.radius_b / r)
 
 
@@ -108,13 +108,13 @@ def _room_entity(room: Room, t_ns: int) -> dict[str, Any]:
     x0, y0, sx, sy, h = (room.origin_x_m, room.origin_y_m, room.size_x_m, room.size_y_m,
                          room.height_m)
     cx, cy, t = x0 + sx / 2, y0 + sy / 2, _SLAB_M
-    cubes = [schemas.cube((cx, cy, -t / 2), _IDENTITY, (sx, sy, t), _grey(room.floor.grey))]
+    cubes = [foxglove.cube((cx, cy, -t / 2), _IDENTITY, (sx, sy, t), _grey(room.floor.grey))]
     for (centre, size), look in zip(
             (((x0 - t / 2, cy, h / 2), (t, sy, h)), ((x0 + sx + t / 2, cy, h / 2), (t, sy, h)),
              ((cx, y0 - t / 2, h / 2), (sx, t, h)), ((cx, y0 + sy + t / 2, h / 2), (sx, t, h))),
             room.walls, strict=True):
-        cubes.append(schemas.cube(centre, _IDENTITY, size, _grey(look.grey, _WALL_ALPHA)))
-    return schemas.scene_entity(t_ns, "world", "room", cubes=cubes,
+        cubes.append(foxglove.cube(centre, _IDENTITY, size, _grey(look.grey, _WALL_ALPHA)))
+    return foxglove.scene_entity(t_ns, "world", "room", cubes=cubes,
                                 metadata={"size_m": f"{sx} x {sy} x {h}"})
 
 
@@ -124,8 +124,8 @@ def _subject_entity(scene: Scene, t_ns: int) -> dict[str, Any]:
     for k in b.capsules:  # the round ends of each tapered capsule
         spheres.append(_sphere(k.a, (k.radius_a,) * 3, _IDENTITY, k.rgb))
         spheres.append(_sphere(k.b, (k.radius_b,) * 3, _IDENTITY, k.rgb))
-    return schemas.scene_entity(
+    return foxglove.scene_entity(
         t_ns, "world", "subject",
-        cubes=[schemas.cube(o.centre, o.orientation, o.size, _rgba(o.rgb)) for o in b.boxes],
+        cubes=[foxglove.cube(o.centre, o.orientation, o.size, _rgba(o.rgb)) for o in b.boxes],
         spheres=spheres, cylinders=[_cylinder(k) for k in b.capsules],
         metadata={"subject_id": str(scene.subject.id), "posture": f"{scene.pose.posture:.3f}"})

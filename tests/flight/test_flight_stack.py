@@ -8,7 +8,7 @@ from dataclasses import replace
 import pytest
 
 from link.parser import FrameParser
-from sitl.scenario import LinkSetup, Mission, load_scenario
+from sitl.scenario import LinkSetup, load_scenario
 from sitl.world import World
 from tools.logreader import open_log
 

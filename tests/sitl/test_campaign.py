@@ -8,8 +8,16 @@ from pathlib import Path
 
 import pytest
 
-from sitl.campaign import (MANIFEST_NAME, CampaignGrid, CampaignOptions, FlightRunner,
-                           FlightSpec, RunnerSettings, flight_seed, run_campaign)
+from sitl.campaign import (
+    MANIFEST_NAME,
+    CampaignGrid,
+    CampaignOptions,
+    FlightRunner,
+    FlightSpec,
+    RunnerSettings,
+    flight_seed,
+    run_campaign,
+)
 from sitl.cli import main
 from tools.logreader import open_log, read_metadata
 

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from sitl import schemas
+from sitl import foxglove, schemas
 from sitl.flightlog import FlightLogWriter, source_revision, to_json
 from sitl.schemas import SCHEMAS, TOPICS
 from tools.logreader import LogError, open_log, read_messages, read_metadata, summary
@@ -38,18 +38,18 @@ def _stats(frames: int) -> dict[str, Any]:
 
 #: One realistic message per topic, as the world would write it.
 SAMPLES: dict[str, dict[str, Any]] = {
-    "/tf": schemas.frame_transform(T0, "world", "drone", (0.1, -0.2, 1.0), Q0),
-    "/truth/drone": schemas.pose_in_frame(T0, "world", (0.1, -0.2, 1.0), Q0),
+    "/tf": foxglove.frame_transform(T0, "world", "drone", (0.1, -0.2, 1.0), Q0),
+    "/truth/drone": foxglove.pose_in_frame(T0, "world", (0.1, -0.2, 1.0), Q0),
     "/truth/state": {"velocity": (0.5, 0.0, -0.1), "body_rates": (0.0, 0.1, 0.0),
                      "euler": (0.0, 0.05, 1.0), "specific_force": (0.0, 0.0, 9.81),
                      "on_ground": False},
-    "/truth/subject": schemas.pose_in_frame(T0, "world", (2.0, 0.0, 1.7),
+    "/truth/subject": foxglove.pose_in_frame(T0, "world", (2.0, 0.0, 1.7),
                                             (0.0, 0.0, 0.0, 1.0)),
-    "/scene": schemas.scene_update([schemas.scene_entity(
+    "/scene": foxglove.scene_update([foxglove.scene_entity(
         T0, "world", "person",
-        cylinders=[schemas.cylinder((2.0, 0.0, 0.85), Q0, (0.4, 0.4, 1.7), (0.2, 0.4, 0.8, 1))],
-        spheres=[schemas.sphere((2.0, 0.0, 1.7), Q0, (0.2, 0.2, 0.25), (0.9, 0.7, 0.6, 1))],
-        cubes=[schemas.cube((0.0, 0.0, -0.05), Q0, (8.0, 8.0, 0.1), (0.5, 0.5, 0.5, 1))])]),
+        cylinders=[foxglove.cylinder((2.0, 0.0, 0.85), Q0, (0.4, 0.4, 1.7), (0.2, 0.4, 0.8, 1))],
+        spheres=[foxglove.sphere((2.0, 0.0, 1.7), Q0, (0.2, 0.2, 0.25), (0.9, 0.7, 0.6, 1))],
+        cubes=[foxglove.cube((0.0, 0.0, -0.05), Q0, (8.0, 8.0, 0.1), (0.5, 0.5, 0.5, 1))])]),
     "/sensors/imu": {"t_ns": [T0 + i * MS for i in range(10)],
                      "gyro": [[0.01 * i, -0.02, 0.003] for i in range(10)],
                      "accel": [[0.1, -0.05, 9.81] for _ in range(10)]},
@@ -62,17 +62,17 @@ SAMPLES: dict[str, dict[str, Any]] = {
                           "yaw": 0.0, "yaw_rate": None},
     "/control/motors": {"pwm": [40000, 40100, 39900, 40050],
                         "thrust_n": [0.068, 0.069, 0.067, 0.068]},
-    "/camera/image": schemas.raw_image_mono8(
+    "/camera/image": foxglove.raw_image_mono8(
         T0, "camera", np.arange(96 * 160, dtype=np.uint8).reshape(96, 160)),
     "/perception/prediction": {"x": 1.9, "y": 0.1, "z": 0.4, "phi": -0.2,
                                "capture_time_ns": T0, "model": "frontnet_fusion",
                                "pitch_input": -0.05, "frame_seq": 12, "valid": True},
     "/perception/truth": {"x": 2.0, "y": 0.0, "z": 0.45, "phi": 0.0, "capture_time_ns": T0},
-    "/follow/target": schemas.pose_in_frame(T0, "world", (1.2, 0.0, 1.0), Q0),
+    "/follow/target": foxglove.pose_in_frame(T0, "world", (1.2, 0.0, 1.0), Q0),
     "/link/stats": {"stm32_to_gap8": _stats(100), "gap8_to_stm32": _stats(48)},
     "/link/raw": {"direction": "gap8_to_stm32", "data": bytes(range(40)),
                   "chunk_sizes": [16, 24], "arrival_ns": [T0, T0 + 2 * MS]},
-    "/events": schemas.log_line(T0, schemas.LogLevel.INFO, "follow enabled", "commander"),
+    "/events": foxglove.log_line(T0, schemas.LogLevel.INFO, "follow enabled", "commander"),
     "/mission/phase": {"t_ns": T0, "phase": "follow",
                        "detail": "follow enabled (CNN output enabled)", "source": "stm32"},
 }
@@ -182,14 +182,14 @@ def test_schemas_and_samples_pass_the_jsonschema_library():
 
 
 def test_foxglove_helpers_convert_si_tuples():
-    tf = schemas.frame_transform(3_000_000_007, "world", "drone", (1, 2, 3), (0.5, 0.1, 0.2, 0.3))
+    tf = foxglove.frame_transform(3_000_000_007, "world", "drone", (1, 2, 3), (0.5, 0.1, 0.2, 0.3))
     assert tf["timestamp"] == {"sec": 3, "nsec": 7}
     assert tf["translation"] == {"x": 1, "y": 2, "z": 3}
     assert tf["rotation"] == {"x": 0.1, "y": 0.2, "z": 0.3, "w": 0.5}
     image = SAMPLES["/camera/image"]
     assert (image["width"], image["height"], image["step"]) == (160, 96, 160)
     with pytest.raises(ValueError, match="uint8"):
-        schemas.raw_image_mono8(0, "camera", np.zeros((96, 160)))
+        foxglove.raw_image_mono8(0, "camera", np.zeros((96, 160)))
 
 
 # --- writer and reader ------------------------------------------------------------------

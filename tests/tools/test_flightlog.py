@@ -21,7 +21,7 @@ from mcap.reader import make_reader
 
 from link.dialect import statefly as mavlink
 from link.parser import FrameParser
-from sitl import schemas
+from sitl import foxglove, schemas
 from sitl.flightlog import FlightLogWriter
 from sitl.schemas import SCHEMAS, TOPICS
 from tools.flightlog import tlog
@@ -254,14 +254,14 @@ def _follow_flight(path: Path, model: str, scenario: str, k: int, enable_s: floa
     them is exact); CNN enabled at ``enable_s``."""
     head = (1.3 + k + 0.5 * enable_s, 0.0, 1.0 - 0.1 * k)
     facing = (math.cos(math.pi / 2), 0.0, 0.0, math.sin(math.pi / 2))  # yaw π
-    messages = [("/events", round(enable_s * 1e9), schemas.log_line(
+    messages = [("/events", round(enable_s * 1e9), foxglove.log_line(
         round(enable_s * 1e9), schemas.LogLevel.INFO, "follow enabled (CNN output enabled)",
         "stm32"))]
     for i in range(151):
         t = i * 20 * MS
-        messages.append(("/truth/drone", t, schemas.pose_in_frame(
+        messages.append(("/truth/drone", t, foxglove.pose_in_frame(
             t, "world", (0.5 * t / 1e9, 0.0, 1.0), Q0)))
-        messages.append(("/truth/subject", t, schemas.pose_in_frame(t, "world", head, facing)))
+        messages.append(("/truth/subject", t, foxglove.pose_in_frame(t, "world", head, facing)))
     return write_log(path, flight_meta(model, scenario, seed=k, cnn_enable_s=9.0), messages)
 
 
@@ -325,10 +325,10 @@ def test_csv_export_holds_the_logged_values_on_the_grid(tmp_path: Path, capsys) 
     messages = []
     for i in range(1, 51):  # 10 ms: /truth/drone on every grid point
         t = i * 10 * MS
-        messages.append(("/truth/drone", t, schemas.pose_in_frame(
+        messages.append(("/truth/drone", t, foxglove.pose_in_frame(
             t, "world", (0.1 * i + 1 / 3, -0.2, 1.0 + i / 7), Q0)))
         if i <= 20:  # a target that stops at 200 ms: held for 2 intervals, then empty
-            messages.append(("/follow/target", t, schemas.pose_in_frame(
+            messages.append(("/follow/target", t, foxglove.pose_in_frame(
                 t, "world", (i / 3, 0.0, 1.2), Q0)))
     for i in range(1, 21):  # 40 Hz range: held between its samples
         t = i * 25 * MS
@@ -341,7 +341,7 @@ def test_csv_export_holds_the_logged_values_on_the_grid(tmp_path: Path, capsys) 
     messages.append(("/perception/truth", 21 * MS, truth(21 * MS, (2.0, 0.1, 0.2, 0.3))))
     messages.append(("/perception/prediction", 40 * MS,
                      prediction(21 * MS, (2.1, 0.0, 0.25, 0.1))))
-    messages.append(("/events", 300 * MS, schemas.log_line(
+    messages.append(("/events", 300 * MS, foxglove.log_line(
         290 * MS, schemas.LogLevel.WARNING, "hold: no valid pose", "stm32")))
     log = write_log(tmp_path / "x.mcap", flight_meta("stateful"), messages)
     out = tmp_path / "csv"
@@ -437,11 +437,11 @@ def _mavutil_messages(path: Path, monkeypatch) -> list[Any]:
 
 @pytest.mark.process
 def test_info_reports_topics_rates_metadata_and_events(tmp_path: Path, capsys) -> None:
-    messages = [("/truth/drone", i * 10 * MS, schemas.pose_in_frame(
+    messages = [("/truth/drone", i * 10 * MS, foxglove.pose_in_frame(
         i * 10 * MS, "world", (0.0, 0.0, 1.0), Q0)) for i in range(101)]
     messages += [("/sensors/range", i * 25 * MS, {"t_ns": i * 25 * MS, "distance_m": 1.0})
                  for i in range(1, 41)]
-    messages.append(("/events", 500 * MS, schemas.log_line(
+    messages.append(("/events", 500 * MS, foxglove.log_line(
         500 * MS, schemas.LogLevel.INFO, "follow enabled (CNN output enabled)", "stm32")))
     log = write_log(tmp_path / "info.mcap", flight_meta("stateless", "stand", 2, seed=7,
                                                          flight=3, cnn_enable_s=2.0), messages)

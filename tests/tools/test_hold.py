@@ -7,12 +7,11 @@ from pathlib import Path
 
 import pytest
 
-from sitl import schemas
+from sitl import foxglove, schemas
+from tests.tools.test_flightlog import MS, Q0, flight_meta, run_json, write_log
 from tools import hold
 from tools.flightlog_cli import main
 from tools.logreader import open_log
-
-from tests.tools.test_flightlog import MS, Q0, flight_meta, run_json, write_log
 
 YAW_PI = (0.0, 0.0, 0.0, 1.0)   # (w, x, y, z): facing −x
 
@@ -24,11 +23,11 @@ def _circling_flight(path: Path, *, rate_deg_s: float, radius: float, height: fl
     circles the head at ``radius`` starting on the target's bearing (π) at ``rate_deg_s``.
     Samples every 10 ms for 11 s."""
     enable_ns = 1000 * MS
-    messages = [("/events", enable_ns, schemas.log_line(
+    messages = [("/events", enable_ns, foxglove.log_line(
         enable_ns, schemas.LogLevel.INFO, "follow enabled (CNN output enabled)", "stm32"))]
     if crash_at_s is not None:
         t = round(crash_at_s * 1e9)
-        messages.append(("/events", t, schemas.log_line(
+        messages.append(("/events", t, foxglove.log_line(
             t, schemas.LogLevel.ERROR, "world: the drone hit the person", "world")))
     head = (6.0, 0.0, 1.5)
     for i in range(1101):
@@ -40,8 +39,8 @@ def _circling_flight(path: Path, *, rate_deg_s: float, radius: float, height: fl
         else:
             angle = math.pi + math.radians(rate_deg_s) * (t - approach_s)
             drone = (6.0 + radius * math.cos(angle), radius * math.sin(angle), height)
-        messages.append(("/truth/drone", t_ns, schemas.pose_in_frame(t_ns, "world", drone, Q0)))
-        messages.append(("/truth/subject", t_ns, schemas.pose_in_frame(t_ns, "world", head,
+        messages.append(("/truth/drone", t_ns, foxglove.pose_in_frame(t_ns, "world", drone, Q0)))
+        messages.append(("/truth/subject", t_ns, foxglove.pose_in_frame(t_ns, "world", head,
                                                                       YAW_PI)))
     return write_log(path, flight_meta("stateful", "stand", cnn_enable_s=1.0), messages)
 
@@ -94,6 +93,6 @@ def test_a_log_without_a_follow_is_a_clean_error(tmp_path, capsys):
     meta = flight_meta("stateful", "hover", cnn_enable_s=1.0)
     del meta["scenario"]["mission"]["cnn_enable_s"]
     path = write_log(tmp_path / "hover.mcap", meta, [
-        ("/truth/drone", 0, schemas.pose_in_frame(0, "world", (0.0, 0.0, 0.5), Q0))])
+        ("/truth/drone", 0, foxglove.pose_in_frame(0, "world", (0.0, 0.0, 0.5), Q0))])
     assert main(["hold", str(path)]) == 2
     assert "not a follow flight" in capsys.readouterr().err

@@ -8,14 +8,20 @@ from pathlib import Path
 
 import pytest
 
-from sitl import schemas
+from sitl import foxglove, schemas
+from tests.tools.test_flightlog import (
+    MS,
+    Q0,
+    flight_meta,
+    prediction,
+    run_json,
+    truth,
+    write_log,
+)
 from tools import hold
 from tools.flightlog.events import PHASE_TOPIC, Timeline
 from tools.flightlog.meta import read_meta
 from tools.logreader import open_log
-
-from tests.tools.test_flightlog import (
-    MS, Q0, flight_meta, prediction, run_json, truth, write_log)
 
 
 @pytest.fixture
@@ -32,7 +38,7 @@ def phase(t_ns: int, name: str, detail: str = "") -> tuple[str, int, dict]:
 
 
 def event(t_ns: int, text: str) -> tuple[str, int, dict]:
-    return ("/events", t_ns, schemas.log_line(t_ns, schemas.LogLevel.INFO, text, "stm32"))
+    return ("/events", t_ns, foxglove.log_line(t_ns, schemas.LogLevel.INFO, text, "stm32"))
 
 
 def frames(errors_before: float, errors_after: float, switch_ns: int) -> list:
@@ -89,8 +95,8 @@ def _hover_in_front(path: Path, extra: list) -> Path:
     head, drone, facing_minus_x = (6.0, 0.0, 1.5), (4.7, 0.0, 1.5), (0.0, 0.0, 0.0, 1.0)
     for i in range(501):
         t_ns = i * 10 * MS
-        messages.append(("/truth/drone", t_ns, schemas.pose_in_frame(t_ns, "world", drone, Q0)))
-        messages.append(("/truth/subject", t_ns, schemas.pose_in_frame(
+        messages.append(("/truth/drone", t_ns, foxglove.pose_in_frame(t_ns, "world", drone, Q0)))
+        messages.append(("/truth/subject", t_ns, foxglove.pose_in_frame(
             t_ns, "world", head, facing_minus_x)))
     return write_log(path, flight_meta("stateful", "stand", cnn_enable_s=1.0), messages)
 
