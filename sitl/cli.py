@@ -51,7 +51,26 @@ def _scenario(args: argparse.Namespace):
             raise ConfigError(f"--seed: {exc}") from None
     if args.duration is not None:
         scenario = replace(scenario, duration_s=args.duration)
+    if args.camera_log is not None:
+        scenario = replace(scenario, log=replace(scenario.log, camera_every=args.camera_log))
     return scenario
+
+
+def _camera_log(text: str) -> int:
+    """``all`` (1), ``none`` (0) or N: log every Nth camera frame."""
+    named = {"all": 1, "none": 0}
+    if text in named:
+        return named[text]
+    try:
+        return argtypes.number(int, low=1)(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"expected all, none or a whole number >= 1, got "
+                                         f"{text!r}") from None
+
+
+CAMERA_LOG_HELP = ("which camera frames the log keeps on /camera/image: all, none, or every "
+                   "Nth (default: the scenario's [log] camera_every, 10 for the built-ins: "
+                   "4.8 frames/s); logging never changes the flight")
 
 
 def _link_faults(args: argparse.Namespace, scenario):
@@ -218,7 +237,8 @@ def cmd_campaign(args: argparse.Namespace) -> int:
                         first_flight=args.first_flight)
     options = CampaignOptions(grid, Path(args.out), executor=args.executor,
                               workers=args.workers, address=args.address,
-                              command=shlex.join(["sitl", *sys.argv[1:]]))
+                              command=shlex.join(["sitl", *sys.argv[1:]]),
+                              camera_every=args.camera_log)
     try:
         report = run_campaign(options, progress=not args.json)
     except CampaignInterrupted as exc:
@@ -252,10 +272,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argtypes.OneLineParser(prog="sitl", description="StateFly software-in-the-loop.")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-
+def _add_run(sub) -> None:
     p = sub.add_parser("run", help="fly one scenario and write its MCAP log",
                        description="Fly one scenario (built-in name or TOML file) and write "
                                    "its MCAP flight log.")
@@ -285,9 +302,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true",
                    help="overwrite an existing --out file (only once the new log is whole)")
     p.add_argument("--realtime", action="store_true", help="pace to the wall clock")
+    p.add_argument("--camera-log", type=_camera_log, metavar="all|N|none",
+                   help=CAMERA_LOG_HELP)
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=cmd_run)
 
+
+def _add_campaign(sub) -> None:
     p = sub.add_parser("campaign", help="fly the paper's in-field experiment: many flights",
                        description="Fly scenarios x models x subjects x flights (default: the "
                                    "paper's 60 flights), one MCAP each and a manifest "
@@ -316,13 +337,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--address", metavar="RAY_ADDRESS",
                    help="the Ray cluster to join (default: start a local Ray)")
     p.add_argument("--out", required=True, metavar="DIR", help="the campaign's folder")
+    p.add_argument("--camera-log", type=_camera_log, metavar="all|N|none",
+                   help=CAMERA_LOG_HELP)
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=cmd_campaign)
 
+
+def _add_scenarios(sub) -> None:
     p = sub.add_parser("scenarios", help="list the built-in scenarios")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_scenarios)
 
+
+def _add_bench(sub) -> None:
     p = sub.add_parser("bench", help="real-time factor of the world against a bare JSBSim loop",
                        description="Real-time factor of the world (physics + sensors + logging, "
                                    "no perception) beside a bare JSBSim loop, in one run.")
@@ -334,6 +361,15 @@ def build_parser() -> argparse.ArgumentParser:
                         "where the loop's time goes, task by task)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=cmd_bench)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argtypes.OneLineParser(prog="sitl", description="StateFly software-in-the-loop.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    _add_run(sub)
+    _add_campaign(sub)
+    _add_scenarios(sub)
+    _add_bench(sub)
     return parser
 
 

@@ -165,15 +165,24 @@ class FlightSetup:
 
 @dataclass(frozen=True)
 class LogSetup:
+    """What the flight log keeps. ``camera_every``: log every Nth camera frame on
+    /camera/image (1: all 47.6 frames/s, 0: none). The default, every 10th (4.8 frames/s),
+    keeps a 15-s log at ~2 MB instead of ~12 and the loop free of most of the image
+    encoding, while Foxglove and ``flightlog`` still show what the camera saw; a dataset
+    made from logs needs every frame (1). Logging never changes the flight."""
+
     truth_rate_hz: float = 100.0
     scene_rate_hz: float = 10.0
     imu_batch: int = 10
+    camera_every: int = 10
 
     def __post_init__(self) -> None:
         if self.truth_rate_hz <= 0 or self.scene_rate_hz <= 0:
             raise ValueError("truth_rate_hz and scene_rate_hz must be positive")
         if self.imu_batch < 1:
             raise ValueError(f"imu_batch must be >= 1, got {self.imu_batch}")
+        if self.camera_every < 0:
+            raise ValueError(f"camera_every must be >= 0 (0: no images), got {self.camera_every}")
 
 
 @dataclass(frozen=True)

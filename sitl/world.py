@@ -316,11 +316,12 @@ class World:
         frame = self.camera.capture(render(scene, camera_pose(truth.position, truth.quaternion)),
                                     self._camera_rng)
         self.bridge.frame(t_ns, self._frame_seq, frame)
-        self._frame_seq += 1
         self._captured(t_ns, base_pose(truth, CAMERA_OFFSET_M, scene.head_position,
                                        scene.head_yaw))
-        if self.log is not None:
+        every = self.scenario.log.camera_every
+        if self.log is not None and every and self._frame_seq % every == 0:
             self.log.camera_image(t_ns, frame)
+        self._frame_seq += 1
 
     def _camera(self, t_ns: int) -> None:
         """The oracle's frame: the true pose, sent as the node would."""

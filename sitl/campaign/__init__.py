@@ -74,7 +74,8 @@ EXECUTORS = ("local", "ray")
 class CampaignOptions:
     """How to run a campaign: the grid, the folder, the executor and its workers (None:
     one per CPU of this machine, or of the Ray cluster), Ray's address, the command line
-    recorded in the manifest."""
+    recorded in the manifest, and which camera frames the logs keep (``camera_every``, None:
+    the scenario's; not part of the grid, since logging never changes a flight)."""
 
     grid: CampaignGrid
     out_dir: Path
@@ -82,6 +83,7 @@ class CampaignOptions:
     workers: int | None = None
     address: str | None = None
     command: str = ""
+    camera_every: int | None = None
 
     def __post_init__(self) -> None:
         if self.executor not in EXECUTORS:
@@ -111,7 +113,8 @@ def run_campaign(options: CampaignOptions, progress: bool = True) -> CampaignRep
         manifest.save()
     except OSError as exc:
         raise ConfigError(f"cannot write {manifest.path}: {exc.strerror}") from None
-    settings = RunnerSettings(str(out.resolve()), manifest.campaign, grid.duration_s, grid.int8)
+    settings = RunnerSettings(str(out.resolve()), manifest.campaign, grid.duration_s, grid.int8,
+                              options.camera_every)
     start_node = bool(grid.cnn_models)
     local_workers = min(options.workers or os.cpu_count() or 1, max(1, len(todo)))
     if options.executor == "ray":

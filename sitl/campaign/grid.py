@@ -49,11 +49,15 @@ class FlightSpec:
     def log_name(self) -> str:
         return f"{self.name}.mcap"
 
-    def scenario_config(self, duration_s: float | None) -> Scenario:
-        """The built-in scenario with this flight's seed and subject (and duration, s)."""
+    def scenario_config(self, duration_s: float | None, camera_every: int | None = None
+                        ) -> Scenario:
+        """The built-in scenario with this flight's seed and subject (and duration, s, and
+        camera logging, where given)."""
         scenario = load_scenario(self.scenario)
         scenario = replace(scenario, seed=self.seed,
                            subject=replace(scenario.subject, id=self.subject_id))
+        if camera_every is not None:
+            scenario = replace(scenario, log=replace(scenario.log, camera_every=camera_every))
         return scenario if duration_s is None else replace(scenario, duration_s=duration_s)
 
 

@@ -40,12 +40,14 @@ class FlightResult:
 @dataclass(frozen=True)
 class RunnerSettings:
     """What every flight of a campaign shares: where logs go (an absolute path), the
-    campaign's name, the flight length (s, None: the scenario's) and int8."""
+    campaign's name, the flight length (s, None: the scenario's), int8, and every how many
+    camera frames the log keeps one (None: the scenario's)."""
 
     out_dir: str
     campaign: str
     duration_s: float | None
     int8: bool
+    camera_every: int | None = None
 
 
 class FlightRunner:
@@ -67,7 +69,7 @@ class FlightRunner:
         perception = None if spec.model == ORACLE else NodeConfig(
             model=spec.model, int8=settings.int8, seed=spec.seed)
         try:
-            world = World(spec.scenario_config(settings.duration_s), log_path,
+            world = World(spec.scenario_config(settings.duration_s, settings.camera_every), log_path,
                           metadata={"campaign": settings.campaign, "flight": spec.flight},
                           perception=perception,
                           node=None if perception is None else self._live_node())
