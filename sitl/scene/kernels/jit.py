@@ -1,0 +1,94 @@
+"""How the scene stack compiles its kernels: numba, on first use, cached on disk.
+
+`kernel` is the one decorator of every compiled function in `sitl.scene.kernels`:
+``nopython``, ``cache=True`` (machine code kept between processes) and
+``error_model="numpy"`` (a division by zero gives inf or NaN as in numpy, without the
+check that keeps loops from vectorising).
+
+A kernel compiles on its first call in a process that finds no cached code for it (the
+first run after an install or after any kernel module changed: about 20 s on one core),
+and the first such compilation in a process prints one line to stderr. Later processes
+load the machine code from the cache. `sitl.scene.render.warm_up` does either for every
+kernel up front, e.g. before forking campaign workers.
+
+The cache: :func:`cache_dir`, a directory named after a hash of all of this package's
+sources, so that editing any kernel module recompiles every kernel (numba itself checks
+only the file of the function it compiled, and these kernels call across modules). Its
+base: ``NUMBA_CACHE_DIR`` if set; otherwise ``__pycache__`` in this package if writable;
+otherwise (a read-only install) :data:`USER_CACHE_DIR`, ``$XDG_CACHE_HOME/statefly/numba``
+(``~/.cache/statefly/numba``). Directories of older sources are left behind (a few MB each).
+Only these kernels use it; other numba users in the process keep numba's defaults.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import sys
+from pathlib import Path
+
+import numba
+from numba.core import event
+
+USER_CACHE_DIR = (Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+                  / "statefly" / "numba")
+_PACKAGE_DIR = Path(__file__).resolve().parent
+
+
+def _sources_hash() -> str:
+    digest = hashlib.sha256()
+    for path in sorted(_PACKAGE_DIR.glob("*.py")):
+        digest.update(path.name.encode() + b"\0" + path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def _base_dir() -> Path:
+    if numba.config.CACHE_DIR:               # NUMBA_CACHE_DIR
+        return Path(numba.config.CACHE_DIR)
+    in_tree = _PACKAGE_DIR / "__pycache__"
+    try:
+        in_tree.mkdir(exist_ok=True)
+        writable = os.access(in_tree, os.W_OK)
+    except OSError:
+        writable = False
+    return in_tree if writable else USER_CACHE_DIR
+
+
+_CACHE_DIR = _base_dir() / f"kernels-{_sources_hash()}"
+
+
+def cache_dir() -> Path:
+    """Where this process keeps and looks for the compiled kernels."""
+    return _CACHE_DIR
+
+
+def kernel(function):
+    """Compile `function` with the scene stack's numba settings (module docstring)."""
+    # numba fixes a function's cache directory when the decorator runs: point it at ours
+    # for this call only.
+    saved, numba.config.CACHE_DIR = numba.config.CACHE_DIR, str(_CACHE_DIR)
+    try:
+        return numba.njit(cache=True, error_model="numpy")(function)
+    finally:
+        numba.config.CACHE_DIR = saved
+
+
+class _CompileNotice(event.Listener):
+    """Prints one line when this process first compiles (rather than loads) one of the
+    kernels: the pause that follows is compilation, not a hang."""
+
+    def __init__(self) -> None:
+        self.announced = False
+
+    def on_start(self, ev: event.Event) -> None:
+        module = getattr(ev.data["dispatcher"].py_func, "__module__", None) or ""
+        if not self.announced and module.startswith(__package__ + "."):
+            self.announced = True
+            print(f"{__package__}: compiling the renderer's kernels (once after an install "
+                  f"or a change, ~20 s; cached in {_CACHE_DIR})", file=sys.stderr, flush=True)
+
+    def on_end(self, ev: event.Event) -> None:
+        pass
+
+
+event.register("numba:compile", _CompileNotice())
