@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 
 from sitl.rotation import quat_to_matrix
+from sitl.scene.kernels import sensor
 from sitl.truth import Quat, Vec3
 
 # Calibration of the AI-deck's HM01B0 at full resolution (docs/reference.md §3): fx 185.55,
@@ -173,32 +174,56 @@ class CameraModel:
         self._grey_per_radiance = (255.0 * config.exposure
                                    * (1.0 - config.vignetting * r2 / r2.max())).astype(np.float32)
         self._motion_kernel = _line_kernel(config.motion_blur_px, config.motion_blur_angle_deg)
+        self._blur_taps = _gaussian_taps(config.blur_sigma_px)
         # Read noise in grey levels for each 16-bit random index (see _normal_quantiles).
         self._noise_table = (_normal_quantiles() * np.float32(config.read_noise_grey)
-                             if config.read_noise_grey > 0.0 else None)
+                             if config.read_noise_grey > 0.0 else np.empty(0, np.float32))
+        self._gain = np.float32(config.gain)
 
     def capture(self, image_linear: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """The uint8 frame (height × width) for a linear image of the same size; the read
-        noise is drawn from `rng`."""
+        """The uint8 frame (height × width) for a linear image of the same size (left
+        unchanged); the read noise is drawn from `rng`: 16-bit indices into the noise
+        table, four from each 64-bit word of ``rng.bit_generator.random_raw`` (low bits
+        first), one per pixel in row-major order."""
         c = self.config
         if image_linear.shape != (c.height_px, c.width_px):
             raise ValueError(f"image must be {c.height_px}×{c.width_px}, "
                              f"got {image_linear.shape}")
-        img = np.asarray(image_linear, np.float32)
-        if c.blur_sigma_px > 0.0:
-            img = cv2.GaussianBlur(img, (0, 0), c.blur_sigma_px, borderType=cv2.BORDER_REPLICATE)
-        if self._motion_kernel is not None:
-            img = cv2.filter2D(img, -1, self._motion_kernel, borderType=cv2.BORDER_REPLICATE)
-        # In place where img is a filter's or the conversion's own output, never into the
-        # caller's pixels (img is then image_linear, or a view of it).
-        owned = img is not image_linear and img.base is None
-        signal = np.multiply(img, self._grey_per_radiance, out=img if owned else None)
-        if self._noise_table is not None:
-            signal += np.take(self._noise_table,
-                              rng.integers(0, 1 << 16, signal.shape, dtype=np.uint16))
-        signal *= np.float32(c.gain)
-        np.clip(signal, 0.0, 255.0, out=signal)
-        return np.rint(signal, out=signal).astype(np.uint8)
+        img = np.ascontiguousarray(image_linear, np.float32)
+        pixels = img.size
+        noise_index = (rng.bit_generator.random_raw(-(-pixels // 4)).view(np.uint16)[:pixels]
+                       if len(self._noise_table) else _NO_NOISE)
+        frame = np.empty(img.shape, np.uint8)
+        if self._motion_kernel is None:
+            sensor.capture(img, self._blur_taps, self._grey_per_radiance, noise_index,
+                           self._noise_table, self._gain, frame)
+            return frame
+        blurred = np.empty_like(img)
+        if len(self._blur_taps) > 1:
+            sensor.blur(img, self._blur_taps, blurred)
+        else:
+            blurred[...] = img
+        # The streak stays with OpenCV: a rare option (off by default), and filter2D's
+        # general kernel is as fast as a compiled loop would be.
+        streaked = cv2.filter2D(blurred, -1, self._motion_kernel, borderType=cv2.BORDER_REPLICATE)
+        sensor.expose(streaked, self._grey_per_radiance, noise_index, self._noise_table,
+                      self._gain, frame)
+        return frame
+
+
+_NO_NOISE = np.empty(0, np.uint16)
+
+
+def _gaussian_taps(sigma_px: float) -> np.ndarray:
+    """The lens blur's kernel, as cv2.GaussianBlur(img, (0, 0), sigma_px) builds it for a
+    float32 image (getGaussianKernel): cvRound(8σ + 1) | 1 taps of exp(−x²/(2σ²)),
+    normalised in double precision, then float32; empty for no blur."""
+    if sigma_px <= 0.0:
+        return np.empty(0, np.float32)
+    size = int(np.rint(8.0 * sigma_px + 1.0)) | 1
+    x = np.arange(size) - (size - 1) * 0.5
+    taps = np.exp(-0.5 / (sigma_px * sigma_px) * x * x)
+    return (taps * (1.0 / taps.sum())).astype(np.float32)
 
 
 @functools.cache
