@@ -1,9 +1,20 @@
-"""Whole frames against golden frames: eight varied views (follow views near and far, a
+"""Whole frames against golden frames: nine varied views (follow views near and far, a
 side view up close, kneeling from above, a back view in a random-look room, the near plane
 cutting the face and the hands, the room alone from a corner and from the floor), their
 linear images and the sensor's 8-bit frames for a fixed noise seed, as the OpenCV renderer
 of commit 0b3eb20 drew them (tests/data/golden_frames.npz, written by running this file:
-``python -m tests.test_render_golden``)."""
+``python -m tests.test_render_golden``).
+
+Tolerances. The compiled renderer fills the same pixels as OpenCV did (its polygon fill
+is OpenCV's, tests/test_render_kernels.py), so differences can only come from float
+rounding: the texture interpolation (OpenCV's float32 against the kernel's double with
+float32 weights; 1e-7 measured) and the order of sums in the geometry. The linear image
+may differ by 1e-6: at most 4e-4 grey levels before the sensor rounds (255 × exposure
+and gain ≤ 1.3), which changes a pixel's 8-bit value only where it lies within 4e-4 of a
+rounding boundary, 0.08 % of pixels if the fractions spread evenly. So the captured
+frames may differ by one grey level in at most 0.1 % of the pixels (26 of 25,600; at the
+change none differed, and the noise is drawn as before).
+"""
 
 from __future__ import annotations
 
@@ -79,6 +90,15 @@ def render_views() -> dict[str, tuple[np.ndarray, np.ndarray]]:
         frame = CameraModel(config).capture(linear, np.random.default_rng(NOISE_SEED + i))
         out[name] = (linear, frame)
     return out
+
+
+def test_frames_match_the_golden_frames():
+    golden = np.load(GOLDEN)
+    for name, (linear, frame) in render_views().items():
+        np.testing.assert_allclose(linear, golden[f"{name}/linear"], rtol=0, atol=1e-6,
+                                   err_msg=name)
+        diff = np.abs(frame.astype(int) - golden[f"{name}/frame"])
+        assert diff.max() <= 1 and (diff > 0).mean() <= 1e-3, name
 
 
 def _write() -> None:
