@@ -50,7 +50,7 @@ import numpy as np
 from perception.data import DatasetWriter, wrap_angle
 from sitl.rotation import quat_from_euler
 from sitl.scene.camera import DEFAULT_CAMERA, CameraConfig, CameraModel, camera_pose
-from sitl.scene.render import render
+from sitl.scene.render import render, warm_up
 from sitl.scene.room import Room
 from sitl.scene.snapshot import Scene
 from sitl.scene.subject import SubjectPose, SubjectSpec, body, head_pose
@@ -210,8 +210,8 @@ def generate_chunk(seed: int, index: int, n: int, config: CameraConfig = DEFAULT
 
 
 def _init_worker() -> None:
-    # One OpenCV thread per process: the pool parallelises over chunks, and OpenCV's own
-    # threads only contend with it (and are slower on 160x160 images anyway).
+    # One OpenCV thread per process (OpenCV draws the room textures, once per chunk): the
+    # pool parallelises over chunks, and OpenCV's own threads would only contend with it.
     import cv2
     cv2.setNumThreads(1)
 
@@ -284,6 +284,8 @@ def generate(out: str | os.PathLike, n: int, seed: int, workers: int = 1,
         from tqdm import tqdm
         bar = tqdm(total=n, unit="sample", desc="dataset", smoothing=0.1)
     items = _chunks(n, seed)
+    # Compile or load the renderer's kernels here, once: forked workers inherit them.
+    warm_up()
     import cv2
     threads = cv2.getNumThreads()
     try:

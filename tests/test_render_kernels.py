@@ -53,6 +53,8 @@ def test_convex_hull_fills_as_opencvs_hull_does():
         np.testing.assert_array_equal(mine, expected, err_msg=str(trial))
 
 
+@pytest.mark.skipif(int(cv2.__version__.split(".")[0]) < 5,
+                    reason="OpenCV 4 rounds texture coordinates to 1/32 texel")
 def test_texture_mapping_matches_warp_perspective_within_float_rounding():
     # OpenCV 5 interpolates bilinearly without a coordinate table; the kernel does the
     # same in double precision with float32 weights: they agree to about 1e-7 of a texture

@@ -14,22 +14,35 @@ from sitl.scene.kernels.jit import kernel
 @kernel
 def blur(image, taps, out):
     """Separable blur of `image` (H × W float32) by the symmetric kernel `taps` (odd
-    length, float32) along rows, then columns, the border replicated, into `out`."""
+    length, float32) along rows, then columns, the border replicated, into `out`. Each
+    output sums centre tap first, then the pairs outward, as OpenCV's symmetric filters
+    do; the inner loops run along rows, so that they vectorise."""
     h, w = image.shape
     r = len(taps) // 2
+    padded = np.empty(w + 2 * r, np.float32)
     rows = np.empty((h, w), np.float32)
     for y in range(h):
+        padded[r:r + w] = image[y]
+        padded[:r] = image[y, 0]
+        padded[r + w:] = image[y, w - 1]
+        acc, centre = rows[y], padded[r:r + w]
         for x in range(w):
-            s = taps[r] * image[y, x]
-            for k in range(1, r + 1):
-                s += taps[r + k] * (image[y, max(x - k, 0)] + image[y, min(x + k, w - 1)])
-            rows[y, x] = s
+            acc[x] = taps[r] * centre[x]
+        for k in range(1, r + 1):
+            # Views, so that the indices are plainly non-negative and the loop vectorises.
+            t, left, right = taps[r + k], padded[r - k:r - k + w], padded[r + k:r + k + w]
+            for x in range(w):
+                acc[x] += t * (left[x] + right[x])
     for y in range(h):
+        acc = out[y]
+        centre = rows[y]
         for x in range(w):
-            s = taps[r] * rows[y, x]
-            for k in range(1, r + 1):
-                s += taps[r + k] * (rows[max(y - k, 0), x] + rows[min(y + k, h - 1), x])
-            out[y, x] = s
+            acc[x] = taps[r] * centre[x]
+        for k in range(1, r + 1):
+            t = taps[r + k]
+            above, below = rows[max(y - k, 0)], rows[min(y + k, h - 1)]
+            for x in range(w):
+                acc[x] += t * (above[x] + below[x])
 
 
 @kernel
