@@ -75,9 +75,9 @@ def _surface_outline(corners, rot, cam, f, cx, cy, w_img, h_img, uv):
 def _map_texture(out, mask, stamp, x0, x1, y0, y1, texture, th, tw, m):
     """Pixels of the window [y0, y1) × [x0, x1) of `out` whose `mask` is `stamp`, from
     the th × tw texture (row-major; th, tw ≥ 2) through the homography m (image pixel →
-    texel, texel centres at integers): bilinear, the border replicated. Two passes per
-    row, so that the first (the projective division) vectorises: where each pixel falls
-    in the texture, then the texture's values there. Clamping the coordinate to
+    texel, texel centres at integers): bilinear, the border replicated. Per row, over the
+    run of the polygon's pixels, two passes, so that the first (the projective division)
+    vectorises: where each pixel falls in the texture, then the texture's values there. Clamping the coordinate to
     [0, size − 1] before interpolating is the replicated border, and takes NaN (a ray
     along the plane) to 0."""
     last_x, last_y = np.float64(tw - 1), np.float64(th - 1)
@@ -87,9 +87,15 @@ def _map_texture(out, mask, stamp, x0, x1, y0, y1, texture, th, tw, m):
     index = np.empty(width, np.int32)
     frac_x, frac_y = np.empty(width, np.float32), np.empty(width, np.float32)
     for y in range(y0, y1):
+        out_row, mask_row = out[y], mask[y]
+        first, last = x0, x1 - 1   # the row's run of the polygon's pixels
+        while first <= last and mask_row[first] != stamp:
+            first += 1
+        while last >= first and mask_row[last] != stamp:
+            last -= 1
         row_x, row_y, row_w = m[0, 1] * y + m[0, 2], m[1, 1] * y + m[1, 2], m[2, 1] * y + m[2, 2]
-        for k in range(width):
-            x = x0 + k
+        for k in range(last + 1 - first):
+            x = first + k
             inv_w = 1.0 / (m20 * x + row_w)
             tx, ty = (m00 * x + row_x) * inv_w, (m10 * x + row_y) * inv_w
             tx = tx if tx > 0.0 else 0.0
@@ -99,14 +105,8 @@ def _map_texture(out, mask, stamp, x0, x1, y0, y1, texture, th, tw, m):
             ix, iy = min(np.int32(tx), top_x), min(np.int32(ty), top_y)
             frac_x[k], frac_y[k] = tx - ix, ty - iy
             index[k] = iy * stride + ix
-        out_row, mask_row = out[y], mask[y]
-        first, last = x0, x1 - 1   # the row's run of the polygon's pixels
-        while first <= last and mask_row[first] != stamp:
-            first += 1
-        while last >= first and mask_row[last] != stamp:
-            last -= 1
-        for x in range(first, last + 1):
-            k = x - x0
+        for k in range(last + 1 - first):
+            x = first + k
             i, fx = np.uint32(index[k]), frac_x[k]
             top = texture[i] + (texture[i + 1] - texture[i]) * fx
             bottom = texture[i + stride] + (texture[i + stride + 1] - texture[i + stride]) * fx

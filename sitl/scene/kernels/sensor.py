@@ -53,13 +53,18 @@ def expose(image, grey_per_radiance, noise_index, noise_table, gain, out):
     rounded half to even."""
     h, w = image.shape
     noisy = len(noise_index) > 0
+    zero, full = np.float32(0.0), np.float32(255.0)
+    signal = np.empty(w, np.float32)
     for y in range(h):
+        # Three passes per row: the table lookup does not vectorise, the others do.
         for x in range(w):
-            s = image[y, x] * grey_per_radiance[y, x]
-            if noisy:
-                s += noise_table[noise_index[y * w + x]]
-            s *= gain
-            out[y, x] = np.uint8(np.rint(min(max(s, np.float32(0.0)), np.float32(255.0))))
+            signal[x] = image[y, x] * grey_per_radiance[y, x]
+        if noisy:
+            noise = noise_index[y * w:(y + 1) * w]
+            for x in range(w):
+                signal[x] += noise_table[noise[x]]
+        for x in range(w):
+            out[y, x] = np.uint8(np.rint(min(max(signal[x] * gain, zero), full)))
 
 
 @kernel
