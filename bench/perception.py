@@ -3,7 +3,7 @@ its anchor, measured side by side in one run (medians over repeats).
 
 Rows:
 
-- renderer, ms per 160 x 160 frame, one OpenCV thread (:func:`bench.render.bench`:
+- renderer, ms per 160 x 160 frame, its compiled kernels on one core (:func:`bench.render.bench`:
   follow views at 1.5 m and 6 m), against the 1 ms target;
 - inference, ms per frame, batch 1, one torch thread, for each shipped model (``mlp`` is
   what the node flies by default): stock eager torch (float, default settings, under
@@ -79,17 +79,10 @@ class BenchRow:
 
 def renderer_rows(repeats: int) -> list[BenchRow]:
     """Renderer ms/frame for each follow view, over ``RENDER_FRAMES_PER_REPEAT * repeats``
-    frames (OpenCV's thread count restored afterwards)."""
-    import cv2
-
+    frames."""
     from bench.render import TARGET_MS, bench
 
-    frames = RENDER_FRAMES_PER_REPEAT * repeats
-    threads = cv2.getNumThreads()
-    try:
-        rows = bench(frames)
-    finally:
-        cv2.setNumThreads(threads)
+    rows = bench(RENDER_FRAMES_PER_REPEAT * repeats)
     return [BenchRow(f"renderer, {r.view}", r.median_ms, "ms/frame", "target", TARGET_MS,
                      r.frames) for r in rows]
 

@@ -27,7 +27,7 @@ from sitl.scene.camera import (
     CameraPose,
     camera_pose,
 )
-from sitl.scene.render import render
+from sitl.scene.render import render, warm_up
 from sitl.scene.room import Room
 from sitl.scene.snapshot import Scene
 from sitl.scene.subject import SubjectPose, body, builtin_subject
@@ -84,10 +84,10 @@ def _row(view: str, run: Callable[[Any], object], items: list[Any]) -> BenchRow:
 
 def bench(frames: int = 300, seed: int = 0,
           config: CameraConfig = DEFAULT_CAMERA) -> list[BenchRow]:
-    """Time `render` alone on one OpenCV thread for follow views at 1.5 m and 6 m, the
-    subject standing (one Body for all frames, as in flight), each frame's attitude
-    jittered (from `seed`)."""
-    cv2.setNumThreads(1)
+    """Time `render` alone (its compiled kernels run on one core; compiled or loaded
+    first, untimed) for follow views at 1.5 m and 6 m, the subject standing (one Body for
+    all frames, as in flight), each frame's attitude jittered (from `seed`)."""
+    warm_up()
     rng = np.random.default_rng(seed)
     return [_row(f"follow at {distance:g} m", lambda view: render(*view, config),
                  _jittered_views(distance, frames, rng, config)) for distance in (1.5, 6.0)]
@@ -96,7 +96,7 @@ def bench(frames: int = 300, seed: int = 0,
 def kneeling_row(frames: int = 300, seed: int = 0,
                  config: CameraConfig = DEFAULT_CAMERA) -> BenchRow:
     """`render` at 1.5 m while the subject kneels, a new posture (and Body) every frame."""
-    cv2.setNumThreads(1)
+    warm_up()
     spec = builtin_subject(2)
     views = []
     for i, (scene, pose) in enumerate(_jittered_views(1.5, frames, np.random.default_rng(seed),
@@ -109,8 +109,8 @@ def kneeling_row(frames: int = 300, seed: int = 0,
 
 def capture_row(frames: int = 300, seed: int = 0,
                 config: CameraConfig = DEFAULT_CAMERA) -> BenchRow:
-    """`CameraModel.capture` alone on one OpenCV thread, of follow frames at 1.5 m."""
-    cv2.setNumThreads(1)
+    """`CameraModel.capture` alone (one core), of follow frames at 1.5 m."""
+    warm_up()
     rng = np.random.default_rng(seed)
     images = [render(*view, config) for view in _jittered_views(1.5, frames, rng, config)]
     camera = CameraModel(config)
