@@ -26,7 +26,13 @@ from pathlib import Path
 import numpy as np
 
 from sitl.rotation import quat_from_euler
-from sitl.scene.camera import DEFAULT_CAMERA, CameraConfig, CameraModel, CameraPose, camera_pose
+from sitl.scene.camera import (
+    DEFAULT_CAMERA,
+    CameraConfig,
+    CameraModel,
+    CameraPose,
+    camera_pose,
+)
 from sitl.scene.render import render
 from sitl.scene.room import Room
 from sitl.scene.snapshot import Scene

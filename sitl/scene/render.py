@@ -3,17 +3,20 @@ AI-deck pinhole (`sitl.scene.camera`) from any camera pose inside the room, as a
 grey image (float32 radiance; 1.0 = a white surface in full light at unit exposure), which
 `CameraModel.capture` turns into the sensor's 8-bit frame.
 
-numba-compiled kernels on one core (`sitl.scene.kernels`), no GPU, no display: about 0.2 ms
-a frame while the subject holds still, 0.3 ms while it moves (`bench.render`); they compile
-once (`warm_up`). What depends on the room or the body but not on the camera is prepared
-once per Room and per Body object (found by identity; `sitl.scene.subject.body` gives the
-same object for an unchanged pose), so a frame costs two kernel calls; the output is the
-same as without the caches.
+numba-compiled kernels on one core (`sitl.scene.kernels`), no GPU, no display: about
+0.35 ms a frame while the subject holds still, 0.4 ms while it moves, on this project's
+shared 2-core machine (`bench.render`; the OpenCV renderer before it: 1.2-1.5 ms in the
+same run). The kernels compile once (`warm_up`, `sitl.scene.kernels.jit`). What depends
+on the room or the body but not on the camera is prepared once per Room and per Body
+object (found by identity; `sitl.scene.subject.body` gives the same object for an
+unchanged pose), so a frame costs two kernel calls; the output is the same as without
+the caches.
 
 Projection: world → optical frame (z forward, x right, y down) → pinhole pixels. Everything
-is clipped at the near plane z = `sitl.scene.kernels.raster.NEAR_M` before projecting, so a primitive partly behind the
-camera is cut, never mirrored through it. Polygons are filled with the pixels OpenCV's
-``fillConvexPoly`` (8-connected, 1/16 px vertices) gives, which the renderer used before.
+is clipped at the near plane z = NEAR_M (`sitl.scene.kernels.raster`) before projecting,
+so a primitive partly behind the camera is cut, never mirrored through it. Polygons are
+filled with the pixels OpenCV's ``fillConvexPoly`` (8-connected, 1/16 px vertices) gives,
+which the renderer used before.
 
 Room: the camera is inside a convex box, so each pixel sees exactly one of the six surfaces
 and the room can occlude nothing inside it. Each surface is clipped to the near plane and
@@ -52,7 +55,13 @@ from typing import Generic, TypeVar
 import cv2
 import numpy as np
 
-from sitl.scene.camera import DEFAULT_CAMERA, CameraConfig, CameraModel, CameraPose, camera_pose
+from sitl.scene.camera import (
+    DEFAULT_CAMERA,
+    CameraConfig,
+    CameraModel,
+    CameraPose,
+    camera_pose,
+)
 from sitl.scene.kernels import body as body_kernel
 from sitl.scene.kernels import room as room_kernel
 from sitl.scene.kernels.body import LUMA

@@ -10,7 +10,14 @@ import math
 import numpy as np
 
 from sitl.scene.kernels.jit import kernel
-from sitl.scene.kernels.raster import NEAR_M, ONE, fill_clipped, fill_convex, fill_points, fixed_point
+from sitl.scene.kernels.raster import (
+    NEAR_M,
+    ONE,
+    fill_clipped,
+    fill_convex,
+    fill_points,
+    fixed_point,
+)
 
 _ELLIPSE_POINTS = 16     # polygon vertices per projected sphere: < 0.4 px error at 20 px radius
 _CIRCLE = np.linspace(0.0, 2.0 * math.pi, _ELLIPSE_POINTS, endpoint=False)
@@ -60,7 +67,8 @@ def _shade(light, cos_light):
 def _to_optical(p, cam, rot, out):
     """World point p (3,) into the optical frame, in out (3,)."""
     for j in range(3):
-        out[j] = (p[0] - cam[0]) * rot[0, j] + (p[1] - cam[1]) * rot[1, j] + (p[2] - cam[2]) * rot[2, j]
+        out[j] = ((p[0] - cam[0]) * rot[0, j] + (p[1] - cam[1]) * rot[1, j]
+                  + (p[2] - cam[2]) * rot[2, j])
 
 
 @kernel
@@ -254,7 +262,8 @@ def _draw_box(out, box, axes, cam, rot, light_dir, light, f, cx, cy):
         front = front and corners[k, 2] > NEAR_M
     values = np.empty(6)
     for j in range(3):   # faces +x, +y, +z, −x, −y, −z
-        light_own = light_dir[0] * axes[0, j] + light_dir[1] * axes[1, j] + light_dir[2] * axes[2, j]
+        light_own = (light_dir[0] * axes[0, j] + light_dir[1] * axes[1, j]
+                     + light_dir[2] * axes[2, j])
         values[j] = grey * _shade(light, light_own)
         values[j + 3] = grey * _shade(light, -light_own)
     if not front:
@@ -284,7 +293,8 @@ def _draw_heads(out, ells, ell_axes, cam, rot, light_dir, light, f, cx, cy):
     cuts one, each as a flat-shaded hull, as if facing the camera."""
     light_cam = np.empty(3)
     for j in range(3):
-        light_cam[j] = light_dir[0] * rot[0, j] + light_dir[1] * rot[1, j] + light_dir[2] * rot[2, j]
+        light_cam[j] = (light_dir[0] * rot[0, j] + light_dir[1] * rot[1, j]
+                        + light_dir[2] * rot[2, j])
     centres, shapes, unit, unit_light = _ellipsoids(ells, ell_axes, cam, rot, light_cam)
     albedo = np.empty(len(ells))
     cut = False

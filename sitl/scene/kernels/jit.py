@@ -6,10 +6,11 @@
 check that keeps loops from vectorising).
 
 A kernel compiles on its first call in a process that finds no cached code for it (the
-first run after an install or after any kernel module changed: about 20 s on one core),
+first run after an install or after any kernel module changed: 20-50 s of one core),
 and the first such compilation in a process prints one line to stderr. Later processes
-load the machine code from the cache. `sitl.scene.render.warm_up` does either for every
-kernel up front, e.g. before forking campaign workers.
+load the machine code from the cache (about 0.5 s, plus 0.35 s to import numba).
+`sitl.scene.render.warm_up` does either for every kernel up front, e.g. before forking
+campaign workers.
 
 The cache: :func:`cache_dir`, a directory named after a hash of all of this package's
 sources, so that editing any kernel module recompiles every kernel (numba itself checks
@@ -85,7 +86,7 @@ class _CompileNotice(event.Listener):
         if not self.announced and module.startswith(__package__ + "."):
             self.announced = True
             print(f"{__package__}: compiling the renderer's kernels (once after an install "
-                  f"or a change, ~20 s; cached in {_CACHE_DIR})", file=sys.stderr, flush=True)
+                  f"or a change, 20-50 s; cached in {_CACHE_DIR})", file=sys.stderr, flush=True)
 
     def on_end(self, ev: event.Event) -> None:
         pass

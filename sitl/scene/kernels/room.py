@@ -77,9 +77,9 @@ def _map_texture(out, mask, stamp, x0, x1, y0, y1, texture, th, tw, m):
     the th × tw texture (row-major; th, tw ≥ 2) through the homography m (image pixel →
     texel, texel centres at integers): bilinear, the border replicated. Per row, over the
     run of the polygon's pixels, two passes, so that the first (the projective division)
-    vectorises: where each pixel falls in the texture, then the texture's values there. Clamping the coordinate to
-    [0, size − 1] before interpolating is the replicated border, and takes NaN (a ray
-    along the plane) to 0."""
+    vectorises: where each pixel falls in the texture, then the texture's values there.
+    Clamping the coordinate to [0, size − 1] before interpolating is the replicated
+    border, and takes NaN (a ray along the plane) to 0."""
     last_x, last_y = np.float64(tw - 1), np.float64(th - 1)
     top_x, top_y, stride = np.int32(tw - 2), np.int32(th - 2), np.int32(tw)
     m00, m10, m20 = m[0, 0], m[1, 0], m[2, 0]
@@ -98,10 +98,11 @@ def _map_texture(out, mask, stamp, x0, x1, y0, y1, texture, th, tw, m):
             x = first + k
             inv_w = 1.0 / (m20 * x + row_w)
             tx, ty = (m00 * x + row_x) * inv_w, (m10 * x + row_y) * inv_w
-            tx = tx if tx > 0.0 else 0.0
-            tx = tx if tx < last_x else last_x
-            ty = ty if ty > 0.0 else 0.0
-            ty = ty if ty < last_y else last_y
+            # Not max()/min(): these comparisons also take NaN to 0.
+            tx = tx if tx > 0.0 else 0.0  # noqa: FURB136
+            tx = tx if tx < last_x else last_x  # noqa: FURB136
+            ty = ty if ty > 0.0 else 0.0  # noqa: FURB136
+            ty = ty if ty < last_y else last_y  # noqa: FURB136
             ix, iy = min(np.int32(tx), top_x), min(np.int32(ty), top_y)
             frac_x[k], frac_y[k] = tx - ix, ty - iy
             index[k] = iy * stride + ix
