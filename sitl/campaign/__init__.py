@@ -116,6 +116,12 @@ def run_campaign(options: CampaignOptions, progress: bool = True) -> CampaignRep
     settings = RunnerSettings(str(out.resolve()), manifest.campaign, grid.duration_s, grid.int8,
                               options.camera_every)
     start_node = bool(grid.cnn_models)
+    if start_node and todo:
+        # The camera renders only for a CNN. Compile its kernels here, once, or load them:
+        # workers started after this only load the cache, none compiles beside another.
+        from sitl.scene.render import warm_up
+
+        warm_up()
     local_workers = min(options.workers or os.cpu_count() or 1, max(1, len(todo)))
     if options.executor == "ray":
         results = ray_results(todo, settings, options.workers, start_node, options.address)

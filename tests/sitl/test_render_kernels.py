@@ -89,6 +89,7 @@ def test_lens_blur_matches_gaussian_blur(sigma):
     np.testing.assert_allclose(out, expected, rtol=0, atol=5e-7)
 
 
+@pytest.mark.process
 def test_a_later_process_loads_the_kernels_instead_of_compiling(tmp_path):
     from sitl.scene.render import warm_up
 
