@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import math
 import os
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -119,26 +119,27 @@ def _hfov_half(config: CameraConfig) -> float:
     return math.atan2(config.width_px / 2.0, config.focal_px)
 
 
-def generate_chunk(seed: int, index: int, n: int, config: CameraConfig = DEFAULT_CAMERA,
-                   return_scenes: bool = False):
-    """Samples ``index*CHUNK .. index*CHUNK + n`` of the dataset for `seed`: frames (uint8
-    n x H x W), labels (float32 n x 4), state (float32 n x 2: pitch, roll), subject
-    (int16 n). With `return_scenes`, also a list of (Scene, CameraPose, CameraConfig,
-    (roll, pitch, yaw)) as rendered."""
-    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index,)))
-    # Per chunk: room geometry and look, camera sensor.
-    sx, sy = rng.uniform(*ROOM_SIZE_M, 2)
-    room = Room(size_x_m=float(sx), size_y_m=float(sy),
-                height_m=float(rng.uniform(*ROOM_HEIGHT_M)),
-                origin_x_m=float(-sx / 2), origin_y_m=float(-sy / 2)).with_random_look(rng)
-    cam_cfg = replace(config, exposure=float(rng.uniform(0.75, 1.3)),
-                      gain=float(rng.uniform(0.8, 1.25)),
-                      read_noise_grey=float(rng.uniform(1.0, 4.0)),
-                      blur_sigma_px=float(rng.uniform(0.3, 0.8)))
-    sensor = CameraModel(cam_cfg)
-    mount = cam_cfg.mount_position_m
-    # Per sample, vectorised draws.
-    first = index * CHUNK
+@dataclass(frozen=True)
+class _Draws:
+    """A chunk's per-sample draws (n each; angles in rad, lengths in m, world frame)."""
+
+    subject_ids: np.ndarray
+    roll: np.ndarray
+    pitch: np.ndarray
+    yaw: np.ndarray
+    posture: np.ndarray
+    dist: np.ndarray
+    bearing: np.ndarray
+    height: np.ndarray
+    facing: np.ndarray
+    place: np.ndarray
+    brightness: np.ndarray
+
+
+def _draw_samples(rng: np.random.Generator, first: int, n: int, cam_cfg: CameraConfig
+                  ) -> _Draws:
+    """The per-sample draws of samples ``first .. first + n``, vectorised, in the order the
+    data version fixes (module docstring: the distributions)."""
     subject_ids = (np.arange(first, first + n) % len(SUBJECTS)).astype(np.int16)
     roll = rng.uniform(-ROLL_RAD, ROLL_RAD, n)
     yaw = rng.uniform(-math.pi, math.pi, n)
@@ -170,6 +171,30 @@ def generate_chunk(seed: int, index: int, n: int, config: CameraConfig = DEFAULT
                       rng.uniform(-math.pi, math.pi, n))
     place = rng.random((n, 2))
     brightness = rng.uniform(0.85, 1.15, n).astype(np.float32)
+    return _Draws(subject_ids, roll, pitch, yaw, posture, dist, bearing, height, facing, place,
+                  brightness)
+
+
+def generate_chunk(seed: int, index: int, n: int, config: CameraConfig = DEFAULT_CAMERA,
+                   return_scenes: bool = False):
+    """Samples ``index*CHUNK .. index*CHUNK + n`` of the dataset for `seed`: frames (uint8
+    n x H x W), labels (float32 n x 4), state (float32 n x 2: pitch, roll), subject
+    (int16 n). With `return_scenes`, also a list of (Scene, CameraPose, CameraConfig,
+    (roll, pitch, yaw)) as rendered."""
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index,)))
+    # Per chunk: room geometry and look, camera sensor.
+    sx, sy = rng.uniform(*ROOM_SIZE_M, 2)
+    room = Room(size_x_m=float(sx), size_y_m=float(sy),
+                height_m=float(rng.uniform(*ROOM_HEIGHT_M)),
+                origin_x_m=float(-sx / 2), origin_y_m=float(-sy / 2)).with_random_look(rng)
+    cam_cfg = replace(config, exposure=float(rng.uniform(0.75, 1.3)),
+                      gain=float(rng.uniform(0.8, 1.25)),
+                      read_noise_grey=float(rng.uniform(1.0, 4.0)),
+                      blur_sigma_px=float(rng.uniform(0.3, 0.8)))
+    sensor = CameraModel(cam_cfg)
+    mount = cam_cfg.mount_position_m
+    # Per sample, vectorised draws.
+    d = _draw_samples(rng, index * CHUNK, n, cam_cfg)
     lo_x, lo_y = room.origin_x_m + WALL_MARGIN_M, room.origin_y_m + WALL_MARGIN_M
     span_x, span_y = sx - 2 * WALL_MARGIN_M, sy - 2 * WALL_MARGIN_M
 
@@ -177,35 +202,35 @@ def generate_chunk(seed: int, index: int, n: int, config: CameraConfig = DEFAULT
     labels = np.empty((n, 4), np.float32)
     scenes = []
     for i in range(n):
-        q = quat_from_euler(float(roll[i]), float(pitch[i]), float(yaw[i]))
+        q = quat_from_euler(float(d.roll[i]), float(d.pitch[i]), float(d.yaw[i]))
         # Camera-to-head horizontal offset; the camera is ~3 cm from the drone's centre,
         # so place the drone, then the subject relative to the camera.
-        dx, dy = dist[i] * math.cos(bearing[i]), dist[i] * math.sin(bearing[i])
+        dx, dy = d.dist[i] * math.cos(d.bearing[i]), d.dist[i] * math.sin(d.bearing[i])
         # Box holding both (camera ≈ drone within mount size): drone x in a range that
         # keeps drone and subject inside the margins.
         x_min = lo_x + max(0.0, -dx) + 0.05
         y_min = lo_y + max(0.0, -dy) + 0.05
         x_span = max(0.0, span_x - abs(dx) - 0.1)
         y_span = max(0.0, span_y - abs(dy) - 0.1)
-        drone = (x_min + place[i, 0] * x_span, y_min + place[i, 1] * y_span, float(height[i]))
+        drone = (x_min + d.place[i, 0] * x_span, y_min + d.place[i, 1] * y_span, float(d.height[i]))
         cam = camera_pose(drone, q, cam_cfg)
-        spec = SUBJECTS[subject_ids[i]]
+        spec = SUBJECTS[d.subject_ids[i]]
         pose = SubjectPose(float(cam.position[0] + dx), float(cam.position[1] + dy),
-                           float(facing[i]), float(posture[i]))
+                           float(d.facing[i]), float(d.posture[i]))
         b = body(spec, pose)
         scene = Scene(0.0, room, spec, pose, b)
         image = render(scene, cam, cam_cfg)
-        image *= brightness[i]
+        image *= d.brightness[i]
         frames[i] = sensor.capture(image, rng)
-        truth = DroneTruth(0, drone, _ZERO3, q, (float(roll[i]), float(pitch[i]),
-                                                 float(yaw[i])),
+        truth = DroneTruth(0, drone, _ZERO3, q, (float(d.roll[i]), float(d.pitch[i]),
+                                                 float(d.yaw[i])),
                            _ZERO3, (0.0, 0.0, 9.81), (0.0, 0.0, 0.0, 0.0), False)
         labels[i] = base_pose(truth, mount, b.head_position, b.head_yaw)
         if return_scenes:
             scenes.append((scene, cam, cam_cfg, truth.euler))
     labels[:, 3] = wrap_angle(labels[:, 3])
-    state = np.stack((pitch, roll), axis=1).astype(np.float32)
-    out = (frames, labels, state, subject_ids)
+    state = np.stack((d.pitch, d.roll), axis=1).astype(np.float32)
+    out = (frames, labels, state, d.subject_ids)
     return (*out, scenes) if return_scenes else out
 
 
