@@ -4,7 +4,7 @@ its anchor, measured side by side in one run (medians over repeats).
 Rows:
 
 - renderer, ms per 160 x 160 frame, its compiled kernels on one core (:func:`bench.render.bench`:
-  follow views at 1.5 m and 6 m), against the 1 ms target;
+  follow views at 1.5 m and 6 m), against the 0.25 ms target (bench.render);
 - inference, ms per frame, batch 1, one torch thread, for each shipped model (``mlp`` is
   what the node flies by default): stock eager torch (float, default settings, under
   ``no_grad``) and the node's runtime (:mod:`perception.runtime`) float and int8, against

@@ -1,5 +1,7 @@
 """Renderer speed on one core: median ms per 160×160 frame for typical follow views, next
-to the 1 ms target and the GAP8's 20.8 ms per frame (docs/reference.md §10: 48 frames/s); also
+to the 0.25 ms target (the compiled renderer's: what leaves a 20× closed loop room for
+physics and the flight stack; the OpenCV renderer it replaced drew a frame in ~0.8 ms on an
+idle machine here) and the GAP8's 20.8 ms per frame (docs/reference.md §10: 48 frames/s); also
 while the subject kneels (a new body every frame, so nothing of it is cached) and for the
 sensor (`CameraModel.capture`) on the rendered frames.
 
@@ -32,7 +34,7 @@ from sitl.scene.room import Room
 from sitl.scene.snapshot import Scene
 from sitl.scene.subject import SubjectPose, body, builtin_subject
 
-TARGET_MS = 1.0
+TARGET_MS = 0.25
 GAP8_MS = 20.8          # one frame at the GAP8's 48 frames/s (docs/reference.md §10)
 SUBJECT_XY = (6.0, 0.0)  # the subject's start in the default room (sitl.scene.room)
 DEFAULT_ROOM = Room()

@@ -198,7 +198,7 @@ def _add_bench(sub, func: Handler) -> None:
                                      "anchors",
                        description="Renderer ms/frame, inference ms/frame (batch 1, one core: "
                                    "stock eager torch, the node's float and int8 runtimes) and "
-                                   "training images/s, each beside its anchor (the 1 ms target,"
+                                   "training images/s, each beside its anchor (the 0.25 ms target,"
                                    " the GAP8's 20.8 ms, ~270 images/s on 2 cores), measured "
                                    "side by side in one run; medians over repeats "
                                    "(bench.perception).")
