@@ -84,6 +84,20 @@ class Motors:
         p = min(pwm, PWM_MAX)
         return (a * p + b) * p + c
 
+    def _steady_targets(self, pwm: Sequence[int]) -> tuple[float, float, float, float]:
+        """``steady_thrust`` of M1..M4 in one call: at the 500 Hz mixer the command changes
+        every other step, and four method calls cost more than their arithmetic. The
+        same expression as ``steady_thrust``, so the same floats."""
+        a, b, c = self._curve
+        p1, p2, p3, p4 = pwm
+        # min() only above full scale, which a mixed command never reaches.
+        if p1 > PWM_MAX or p2 > PWM_MAX or p3 > PWM_MAX or p4 > PWM_MAX:
+            p1, p2, p3, p4 = (min(p, PWM_MAX) for p in pwm)
+        return ((a * p1 + b) * p1 + c if p1 > 0 else 0.0,
+                (a * p2 + b) * p2 + c if p2 > 0 else 0.0,
+                (a * p3 + b) * p3 + c if p3 > 0 else 0.0,
+                (a * p4 + b) * p4 + c if p4 > 0 else 0.0)
+
     def pwm_for_thrust(self, thrust_n: float) -> int:
         """Nearest PWM whose steady thrust is ``thrust_n`` (N), clipped to 1..65535."""
         prm = self.params
@@ -117,8 +131,7 @@ class Motors:
         # evaluated when the command changes (every other step at the 500 Hz mixer).
         if pwm != self._pwm:
             self._pwm = tuple(pwm)
-            steady = self.steady_thrust
-            self._target = (steady(pwm[0]), steady(pwm[1]), steady(pwm[2]), steady(pwm[3]))
+            self._target = self._steady_targets(pwm)
         f1, f2, f3, f4 = self._target
         thrust = self._thrust
         t1, t2, t3, t4 = thrust
