@@ -120,6 +120,17 @@ def test_pwm_zero_gives_no_thrust_and_commands_are_clipped():
                                                + 5.48456e-4, rel=1e-15)
 
 
+@pytest.mark.parametrize("pwm", [(0, -5, PWM_MAX + 1000, 30000), (1, 12345, PWM_MAX, 65534)])
+def test_a_step_from_rest_heads_for_exactly_the_steady_thrust_of_each_command(pwm):
+    # step() evaluates the curve for all four motors at once: it must give the very
+    # floats of steady_thrust, clipping and the unpowered motor included.
+    m = Motors(dt_s=0.001)
+    up = math.exp(-0.001 / m.params.tau_up_s)
+    m.step(pwm)
+    assert m.thrust == tuple(f + (0.0 - f) * up if f else 0.0
+                             for f in (m.steady_thrust(p) for p in pwm))
+
+
 @pytest.mark.parametrize("thrust_n", [0.01, 0.0809, 0.12])
 def test_pwm_for_thrust_inverts_the_curve(thrust_n):
     m = Motors()
