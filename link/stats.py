@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 
 @dataclass
@@ -25,4 +25,6 @@ class LinkStats:
     unknown_ids: int = 0
 
     def as_dict(self) -> dict[str, int]:
-        return asdict(self)
+        # The fields are plain ints, so a copy of them is asdict's answer at a twentieth of
+        # its cost (it recurses and deep-copies); /link/stats asks for it 20 times a second.
+        return dict(vars(self))
