@@ -177,6 +177,12 @@ def _run_flight(args: argparse.Namespace, scenario, perception, node,
     # interrupted): an existing file is replaced only by a whole new log, and a run
     # rejected before it flies leaves nothing behind.
     partial = out.with_name(out.name + ".partial")
+    if node is not None:
+        # Load (or compile) the renderer's kernels while the node starts, not at the first
+        # frame, when the node would be waiting for it.
+        from sitl.scene.render import warm_up
+
+        warm_up()
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         world = World(scenario, partial, perception=perception, node=node)
