@@ -167,8 +167,8 @@ class FlightSetup:
 class LogSetup:
     """What the flight log keeps. ``camera_every``: log every Nth camera frame on
     /camera/image (1: all 47.6 frames/s, 0: none). The default, every 10th (4.8 frames/s),
-    keeps a 15-s log at ~2 MB instead of ~12 and the loop free of most of the image
-    encoding, while Foxglove and ``flightlog`` still show what the camera saw; a dataset
+    keeps the 15-s kneel log at 3.6 MB instead of 13.4 and the loop free of most of the
+    image encoding, while Foxglove and ``flightlog`` still show what the camera saw; a dataset
     made from logs needs every frame (1). Logging never changes the flight."""
 
     truth_rate_hz: float = 100.0

@@ -60,10 +60,6 @@ class PredictionErrors:
         self._predicted: list[BasePose] = []
         self._truth: list[BasePose] = []
 
-    @property
-    def matched(self) -> int:
-        return len(self._predicted)
-
     def captured(self, t_ns: int, truth: BasePose) -> None:
         """A frame captured at ``t_ns`` with the subject truly at ``truth`` (base)."""
         kept = self._truth_at_capture

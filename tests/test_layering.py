@@ -37,14 +37,14 @@ NODE_SIDE = ("perception.node", "perception.runtime", "perception.models",
 #: What the scene stack and perception's offline side may use of sitl beyond sitl.scene.
 SCENE_BASE = ("sitl.rotation", "sitl.truth", "sitl.schemas", "sitl.foxglove", "link.argtypes")
 #: The CLI modules whose `bench` command imports a benchmark.
-CLI_BENCH = {"link.cli": "bench.link", "sitl.cli": "bench.", "perception.cli": "bench.perception"}
+CLI_BENCH = {"link.cli": ("bench.link",), "sitl.cli": ("bench.world", "bench.closed_loop"),
+             "perception.cli": ("bench.perception",)}
 #: tools modules that fly or linearise the airframe on purpose (the rest only read logs).
 FLYING_TOOLS = ("tools.estimator_accuracy", "tools.loops", "tools.loops_cli")
 
 
 def _within(name: str, prefixes: tuple[str, ...]) -> bool:
-    return any(name == p or name.startswith(p + ".") or (p.endswith(".") and name.startswith(p))
-               for p in prefixes)
+    return any(name == p or name.startswith(p + ".") for p in prefixes)
 
 
 def _project_imports() -> dict[str, set[str]]:
@@ -95,7 +95,7 @@ def _violations() -> list[str]:
         allowed = _allowed(module)
         bench = CLI_BENCH.get(module)
         for name in sorted(names):
-            if bench is not None and _within(name, (bench,)):
+            if bench is not None and _within(name, bench):
                 continue
             if not _within(name, allowed):
                 found.append(f"{module} imports {name}")
