@@ -22,7 +22,8 @@ from pathlib import Path
 from tools.logreader import FlightLog, LogError, open_log
 
 #: Libraries whose kernels a flight's numbers go through.
-FLIGHT_LIBRARIES = ("numpy", "scipy", "torch", "opencv-python-headless", "jsbsim", "filterpy")
+FLIGHT_LIBRARIES = ("numpy", "scipy", "torch", "opencv-python-headless", "jsbsim", "filterpy",
+                    "numba", "llvmlite")
 
 
 def log_digest(log: FlightLog) -> dict[str, str]:
