@@ -17,11 +17,13 @@ machine noise hits every case alike, and the median is reported:
   repeat: start-up and the fixed costs of a flight cancel, and the steady following and
   kneeling are what is measured.
 
-Targets: the world without perception ≥ 50x real time on one core (issue 3); the flight
-loop with the CNN in the loop ≥ 20x (issue 6), which leaves the world and flight stack
-alone a budget of ≥ 35x (the camera, its log and the CNN's process take the rest).
-Anchors from docs/reference.md §10: PX4 lockstep SITL 6–10x, gym-pybullet-drones ~16x (both
-without a camera).
+Targets (issue 15; each row that has one prints it and the ratio): the world open loop
+≥ 100x real time, the world with the flight stack ≥ 50x, the oracle follow flight ≥ 40x
+(so that the loop with the CNN's process beside it reaches 20x, `sitl bench --closed-loop`).
+The bare JSBSim row says how fast the machine is (docs/speed.md: ~260x on the host of
+the last round's figures, 90-100x on an earlier, slower one), so compare ratios between
+hosts only through it. Anchors from docs/reference.md §10: PX4 lockstep SITL 6–10x,
+gym-pybullet-drones ~16x (both without a camera).
 """
 
 from __future__ import annotations
@@ -36,14 +38,12 @@ from sitl.airframe import Airframe
 from sitl.scenario import DroneStart, load_scenario
 from sitl.world import World
 
-TARGET_RTF = 50.0
-#: Issue 6: `sitl run --subject kneel` with the CNN in the loop, flight loop only.
-FOLLOW_TARGET_RTF = 20.0
-#: What the world and flight stack may cost so that the follow flight with the CNN stays
-#: at FOLLOW_TARGET_RTF (camera rendering, image logging and the CNN's process beside).
-FOLLOW_BUDGET_RTF = 35.0
-ANCHORS = "PX4 lockstep SITL 6-10x, gym-pybullet-drones ~16x (docs/reference.md §10)"
+OPEN_LOOP_CASE = "world, open loop (physics + sensors + log)"
+FLIGHT_STACK_CASE = "world + flight stack (EKF, PID, link)"
 FOLLOW_CASE = "world + flight stack (follow, oracle GAP8)"
+#: Issue 15's real-time targets, per case.
+TARGETS_RTF = {OPEN_LOOP_CASE: 100.0, FLIGHT_STACK_CASE: 50.0, FOLLOW_CASE: 40.0}
+ANCHORS = "PX4 lockstep SITL 6-10x, gym-pybullet-drones ~16x (docs/reference.md §10)"
 
 
 def _bare_jsbsim(duration_s: float) -> float:
@@ -90,9 +90,9 @@ def run_bench(duration_s: float = 10.0, repeats: int = 3) -> dict:
     cases = {
         "bare JSBSim loop": lambda folder: _bare_jsbsim(duration_s),
         "airframe (JSBSim + motors)": lambda folder: _airframe(duration_s),
-        "world, open loop (physics + sensors + log)": lambda folder: _world(duration_s, None, folder),
+        OPEN_LOOP_CASE: lambda folder: _world(duration_s, None, folder),
         "world + truth-fed test pilot": lambda folder: _world(duration_s, "test", folder),
-        "world + flight stack (EKF, PID, link)": lambda folder: _world(duration_s, "flight", folder),
+        FLIGHT_STACK_CASE: lambda folder: _world(duration_s, "flight", folder),
         FOLLOW_CASE: lambda folder: _follow_difference(duration_s, folder),
     }
     walls: dict[str, list[float]] = {name: [] for name in cases}
@@ -103,32 +103,25 @@ def run_bench(duration_s: float = 10.0, repeats: int = 3) -> dict:
     rows = []
     for name, times in walls.items():
         wall = statistics.median(times)
-        rows.append({"case": name, "wall_s": wall, "realtime_factor": duration_s / wall,
-                     "us_per_step": wall / (duration_s * 1000) * 1e6})
-    world = rows[2]["realtime_factor"]
-    follow = rows[-1]["realtime_factor"]
+        rtf = duration_s / wall
+        target = TARGETS_RTF.get(name)
+        rows.append({"case": name, "wall_s": wall, "realtime_factor": rtf,
+                     "us_per_step": wall / (duration_s * 1000) * 1e6, "target_realtime_factor": target,
+                     "vs_target": None if target is None else rtf / target})
     return {"duration_s": duration_s, "repeats": repeats, "rows": rows,
-            "target_realtime_factor": TARGET_RTF, "world_vs_target": world / TARGET_RTF,
-            "world_vs_bare_jsbsim": world / rows[0]["realtime_factor"],
-            "follow_target_realtime_factor": FOLLOW_TARGET_RTF,
-            "follow_budget_realtime_factor": FOLLOW_BUDGET_RTF,
-            "follow_vs_target": follow / FOLLOW_TARGET_RTF,
-            "follow_vs_budget": follow / FOLLOW_BUDGET_RTF}
+            "bare_jsbsim_realtime_factor": rows[0]["realtime_factor"]}
 
 
 def format_table(result: dict) -> str:
     lines = [f"sitl bench: {result['duration_s']:.0f} s simulated at 1 kHz, "
              f"median of {result['repeats']} runs each",
-             f"{'':46}{'real-time x':>12}{'us/step':>9}"]
+             f"{'':46}{'real-time x':>12}{'us/step':>9}{'target':>8}{'ratio':>7}"]
     for row in result["rows"]:
-        lines.append(f"{row['case']:46}{row['realtime_factor']:>12.1f}{row['us_per_step']:>9.1f}")
-    lines.append(f"world (open loop) vs target {result['target_realtime_factor']:.0f}x: "
-                 f"{result['world_vs_target']:.2f}   vs bare JSBSim: {result['world_vs_bare_jsbsim']:.2f}")
+        target = row["target_realtime_factor"]
+        goal = "" if target is None else f"{target:>7.0f}x{row['vs_target']:>7.2f}"
+        lines.append(f"{row['case']:46}{row['realtime_factor']:>12.1f}{row['us_per_step']:>9.1f}{goal}")
     d = result["duration_s"]
-    lines.append(f"follow (seconds {d:g}-{2 * d:g} of the kneel flight) vs target "
-                 f"{result['follow_target_realtime_factor']:.0f}x with the CNN (issue 6): "
-                 f"{result['follow_vs_target']:.2f}   vs its "
-                 f"{result['follow_budget_realtime_factor']:.0f}x budget without the CNN: "
-                 f"{result['follow_vs_budget']:.2f}")
+    lines.append(f"ratio > 1 meets issue 15's target; the follow row is seconds {d:g}-{2 * d:g} "
+                 f"of the kneel flight; the bare JSBSim row says how fast this machine is")
     lines.append(f"anchors: {ANCHORS}")
     return "\n".join(lines)

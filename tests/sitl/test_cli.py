@@ -63,10 +63,12 @@ def test_bench_reports_every_case():
     report = json.loads(result.stdout)
     cases = [row["case"] for row in report["rows"]]
     assert cases[0] == "bare JSBSim loop" and cases[-1] == "world + flight stack (follow, oracle GAP8)"
-    assert len(cases) == 6 and report["target_realtime_factor"] == 50.0
-    follow = report["rows"][-1]
-    assert report["follow_vs_target"] == pytest.approx(follow["realtime_factor"] / 20.0)
-    assert report["follow_vs_budget"] == pytest.approx(follow["realtime_factor"] / 35.0)
+    assert len(cases) == 6
+    targets = {row["case"]: row["target_realtime_factor"] for row in report["rows"]}
+    assert [targets[c] for c in cases] == [None, None, 100.0, None, 50.0, 40.0]
+    for row in report["rows"][2:]:
+        if row["target_realtime_factor"] is not None:
+            assert row["vs_target"] == pytest.approx(row["realtime_factor"] / row["target_realtime_factor"])
 
 
 def _default_sigint() -> None:
