@@ -7,7 +7,8 @@ check that keeps loops from vectorising).
 
 A kernel compiles on its first call in a process that finds no cached code for it (the
 first run after an install or after any kernel module changed: 20-50 s of one core),
-and the first such compilation in a process prints one line to stderr. Later processes
+and the first such compilation in a process prints one line to stderr, then (on a
+terminal) a bar of the kernels compiled so far. Later processes
 load the machine code from the cache (about 0.5 s, plus 0.35 s to import numba).
 `sitl.scene.render.warm_up` does either for every kernel up front, e.g. before forking
 campaign workers.
@@ -30,6 +31,7 @@ from pathlib import Path
 
 import numba
 from numba.core import event
+from tqdm import tqdm
 
 USER_CACHE_DIR = (Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
                   / "statefly" / "numba")
@@ -56,6 +58,8 @@ def _base_dir() -> Path:
 
 
 _CACHE_DIR = _base_dir() / f"kernels-{_sources_hash()}"
+#: Every kernel of the package, as `kernel` made it (the compile bar's total).
+_KERNELS: list = []
 
 
 def cache_dir() -> Path:
@@ -69,27 +73,47 @@ def kernel(function):
     # for this call only.
     saved, numba.config.CACHE_DIR = numba.config.CACHE_DIR, str(_CACHE_DIR)
     try:
-        return numba.njit(cache=True, error_model="numpy")(function)
+        compiled = numba.njit(cache=True, error_model="numpy")(function)
     finally:
         numba.config.CACHE_DIR = saved
+    _KERNELS.append(compiled)
+    return compiled
 
 
 class _CompileNotice(event.Listener):
     """Prints one line when this process first compiles (rather than loads) one of the
-    kernels: the pause that follows is compilation, not a hang."""
+    kernels: the pause that follows is compilation, not a hang. On a terminal a bar then
+    counts the kernels compiled (a kernel compiles the kernels it calls first)."""
 
     def __init__(self) -> None:
         self.announced = False
+        self._bar: tqdm | None = None
+        self._done: set[int] = set()
+
+    @staticmethod
+    def _ours(ev: event.Event) -> bool:
+        module = getattr(ev.data["dispatcher"].py_func, "__module__", None) or ""
+        return module.startswith(__package__ + ".")
 
     def on_start(self, ev: event.Event) -> None:
-        module = getattr(ev.data["dispatcher"].py_func, "__module__", None) or ""
-        if not self.announced and module.startswith(__package__ + "."):
-            self.announced = True
-            print(f"{__package__}: compiling the renderer's kernels (once after an install "
-                  f"or a change, 20-50 s; cached in {_CACHE_DIR})", file=sys.stderr, flush=True)
+        if self.announced or not self._ours(ev):
+            return
+        self.announced = True
+        print(f"{__package__}: compiling the renderer's kernels (once after an install "
+              f"or a change, 20-50 s; cached in {_CACHE_DIR})", file=sys.stderr, flush=True)
+        if sys.stderr.isatty():
+            self._bar = tqdm(total=len(_KERNELS), unit="kernel", desc="compiling",
+                             leave=False, file=sys.stderr)
 
     def on_end(self, ev: event.Event) -> None:
-        pass
+        bar = self._bar
+        if bar is None or not self._ours(ev) or id(ev.data["dispatcher"]) in self._done:
+            return
+        self._done.add(id(ev.data["dispatcher"]))
+        bar.update(1)
+        if len(self._done) == bar.total:
+            bar.close()
+            self._bar = None
 
 
 event.register("numba:compile", _CompileNotice())
