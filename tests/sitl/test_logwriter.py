@@ -284,17 +284,25 @@ def test_unknown_topic_is_refused_by_name_and_the_log_goes_on(tmp_path):
 
 
 @pytest.mark.process
+def _git_head() -> str:
+    """The checkout's HEAD commit, or "" outside a git checkout."""
+    git = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True)
+    return git.stdout.strip() if git.returncode == 0 else ""
+
+
 def test_metadata_record(tmp_path):
     path = tmp_path / "flight.mcap"
+    # HEAD before and after: a commit landing while the suite runs moves it in between.
+    heads = {_git_head()}
     write_samples(path, 0.01)
+    revision = source_revision()
+    heads.add(_git_head())
     meta = read_metadata(path)
     assert json.loads(meta["scenario"]) == META["scenario"]
     assert (meta["subject"], meta["model"], meta["seed"]) == ("kneel", "frontnet", "7")
     assert meta["statefly_version"] not in ("", "unknown")
-    git = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True,
-                         text=True)
-    assert meta["git_revision"] == (git.stdout.strip() if git.returncode == 0 else "")
-    assert source_revision() == (meta["git_revision"] or None)
+    assert meta["git_revision"] in heads
+    assert (revision or "") in heads
     with pytest.raises(ValueError, match="seed"):
         FlightLogWriter(tmp_path / "x.mcap", {k: v for k, v in META.items() if k != "seed"})
     with pytest.raises(ValueError, match="git_revision"):
