@@ -25,7 +25,7 @@ class OracleGap8:
     """``constant_phi_rad``: report this phi instead of the true one, as a CNN that ignores
     the facing would (the follow's facing tests); None: the truth."""
 
-    def __init__(self, endpoint: Endpoint, model: int = mavlink.STATEFLY_MODEL_STATELESS,
+    def __init__(self, endpoint: Endpoint, model: int = mavlink.STATEFLY_MODEL_ORACLE,
                  constant_phi_rad: float | None = None) -> None:
         self.endpoint = endpoint
         self.model = model

@@ -371,8 +371,10 @@ STATEFLY_MODEL_DOUBLE = 3
 enums["STATEFLY_MODEL"][3] = EnumEntry("STATEFLY_MODEL_DOUBLE", """Double-input state fusion.""")
 STATEFLY_MODEL_MLP = 4
 enums["STATEFLY_MODEL"][4] = EnumEntry("STATEFLY_MODEL_MLP", """MLP state fusion.""")
-STATEFLY_MODEL_ENUM_END = 5
-enums["STATEFLY_MODEL"][5] = EnumEntry("STATEFLY_MODEL_ENUM_END", """""")
+STATEFLY_MODEL_ORACLE = 5
+enums["STATEFLY_MODEL"][5] = EnumEntry("STATEFLY_MODEL_ORACLE", """No CNN: the simulator's truth-fed stand-in for the GAP8.""")
+STATEFLY_MODEL_ENUM_END = 6
+enums["STATEFLY_MODEL"][6] = EnumEntry("STATEFLY_MODEL_ENUM_END", """""")
 
 # MAV_AUTOPILOT
 enums["MAV_AUTOPILOT"] = Enum()

@@ -13,12 +13,13 @@
   <dialect>0</dialect>
   <enums>
     <enum name="STATEFLY_MODEL">
-      <description>Which CNN produced a subject pose.</description>
+      <description>Which CNN (or the simulator's oracle) produced a subject pose.</description>
       <entry value="0" name="STATEFLY_MODEL_STATELESS"><description>PULP-Frontnet, image only.</description></entry>
       <entry value="1" name="STATEFLY_MODEL_SINGLE"><description>Single-neuron state fusion.</description></entry>
       <entry value="2" name="STATEFLY_MODEL_FC"><description>Fully-connected state fusion.</description></entry>
       <entry value="3" name="STATEFLY_MODEL_DOUBLE"><description>Double-input state fusion.</description></entry>
       <entry value="4" name="STATEFLY_MODEL_MLP"><description>MLP state fusion.</description></entry>
+      <entry value="5" name="STATEFLY_MODEL_ORACLE"><description>No CNN: the simulator's truth-fed stand-in for the GAP8.</description></entry>
     </enum>
   </enums>
   <messages>

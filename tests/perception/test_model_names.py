@@ -27,10 +27,10 @@ def test_shipped_flight_models_map_to_architectures_with_weights() -> None:
 def test_the_wire_enum_names_the_architectures() -> None:
     enum = {k.removeprefix("STATEFLY_MODEL_").lower() for k, v in vars(mavlink).items()
             if k.startswith("STATEFLY_MODEL_") and isinstance(v, int)} - {"enum_end"}
-    assert enum == set(MODEL_NAMES)
-    # What the STM32 logs as a prediction's model: the architecture's name (its table also
-    # holds mavgen's ENUM_END sentinel, which no pose carries).
-    assert set(stm32._MODELS.values()) - {"enum_end"} == set(MODEL_NAMES)
+    assert enum == set(MODEL_NAMES) | {names.ORACLE}
+    # What the STM32 logs as a prediction's model: the architecture's name, or the oracle's
+    # (its table also holds mavgen's ENUM_END sentinel, which no pose carries).
+    assert set(stm32._MODELS.values()) - {"enum_end"} == set(MODEL_NAMES) | {names.ORACLE}
 
 
 def test_flight_model_of_an_architecture() -> None:
