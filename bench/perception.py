@@ -11,11 +11,15 @@ Rows:
   the GAP8's 20.8 ms (docs/reference.md §10). Every repeat times a block of frames of each variant
   in turn, so that a busy machine slows them alike; each call includes the numpy window's
   conversion and the pose's return as Python floats;
+- dataset generation, samples per second on one worker: ``perception dataset --n 2048
+  --workers 1`` as the command times it (:func:`perception.dataset.generate` whole: kernel
+  load, rendering, labels, the files), against issue 15's 2,000 samples/s;
 - training, images per second: epochs of a few batch-64 steps of the ``mlp`` model with
   augmentation, by :func:`perception.train.train` itself on a small rendered dataset, two
   torch threads, against docs/reference.md §10's ~270 images/s on 2 cores.
 
-``speed-up`` is anchor / measured for a time and measured / anchor for a rate: above 1 is
+``speed-up`` is anchor / measured for a time and measured / anchor for a rate (a unit per
+second): above 1 is
 faster than the anchor. Like ``perception dataset``, this is offline tooling and may import
 ``sitl``; the node never does.
 """
@@ -50,6 +54,9 @@ BLOCK_FRAMES = 25            # inference frames timed together in one repeat
 TRAIN_BATCHES = 2            # batch-64 steps per training epoch
 TRAIN_EPOCHS = 3
 RENDER_FRAMES_PER_REPEAT = 10
+DATASET_SAMPLES = 2048       # the issue's measure: `perception dataset --n 2048 --workers 1`
+DATASET_TARGET_SAMPLES_S = 2000.0    # issue 15
+DATASET_REPEATS = 3          # a repeat is a whole dataset (~1 s)
 
 
 @dataclass(frozen=True)
@@ -69,7 +76,7 @@ class BenchRow:
     @property
     def speedup(self) -> float:
         """How many times faster than the anchor (module docstring)."""
-        if self.unit == "images/s":
+        if self.unit.endswith("/s"):
             return self.value / self.anchor_value
         return self.anchor_value / self.value
 
@@ -143,6 +150,21 @@ def inference_rows(repeats: int, block: int = BLOCK_FRAMES,
     return rows
 
 
+def dataset_row(n: int = DATASET_SAMPLES, repeats: int = DATASET_REPEATS) -> BenchRow:
+    """Samples/s of :func:`perception.dataset.generate` on one worker, each repeat a fresh
+    dataset of ``n`` samples (seed 0) in a temporary directory, timed whole."""
+    from perception.dataset import generate
+
+    rates = []
+    for _ in range(repeats):
+        with tempfile.TemporaryDirectory(prefix="perception-bench-") as tmp:
+            start = time.perf_counter()
+            generate(Path(tmp) / "data", n, seed=0, workers=1, progress=False)
+            rates.append(n / (time.perf_counter() - start))
+    return BenchRow(f"dataset generation, {n} samples, 1 worker", float(np.median(rates)),
+                    "samples/s", "target", DATASET_TARGET_SAMPLES_S, repeats)
+
+
 def training_row(epochs: int = TRAIN_EPOCHS, batches: int = TRAIN_BATCHES) -> BenchRow:
     """Training speed by :func:`perception.train.train` on a dataset rendered into a
     temporary directory: the median of its epochs' images/s (training steps only)."""
@@ -169,10 +191,12 @@ def training_row(epochs: int = TRAIN_EPOCHS, batches: int = TRAIN_BATCHES) -> Be
 
 def run_bench(repeats: int = REPEATS, *, block: int = BLOCK_FRAMES,
               train_epochs: int = TRAIN_EPOCHS, train_batches: int = TRAIN_BATCHES,
-              models: tuple[str, ...] = SHIPPED, progress: bool = False) -> dict:
+              models: tuple[str, ...] = SHIPPED, dataset_samples: int = DATASET_SAMPLES,
+              dataset_repeats: int = DATASET_REPEATS, progress: bool = False) -> dict:
     """All rows (module docstring) and the machine they ran on, as JSON values."""
     stages = [lambda: renderer_rows(repeats),
               lambda: inference_rows(repeats, block, models),
+              lambda: [dataset_row(dataset_samples, dataset_repeats)],
               lambda: [training_row(train_epochs, train_batches)]]
     rows: list[BenchRow] = []
     for stage in tqdm(stages, desc="bench", unit="stage", disable=not progress,
@@ -188,7 +212,7 @@ def format_table(result: dict) -> str:
     lines = ["| measurement | median | unit | anchor | anchor value | speed-up vs anchor | "
              "vs stock eager | repeats |", "|---|---|---|---|---|---|---|---|"]
     for r in result["rows"]:
-        value = f"{r['value']:.0f}" if r["unit"] == "images/s" else f"{r['value']:.3f}"
+        value = f"{r['value']:.0f}" if r["unit"].endswith("/s") else f"{r['value']:.3f}"
         eager = "" if r["vs_eager"] is None else f"{r['vs_eager']:.1f}×"
         lines.append(f"| {r['name']} | {value} | {r['unit']} | {r['anchor']} | "
                      f"{r['anchor_value']:g} | {r['speedup']:.2f}× | {eager} | "

@@ -197,9 +197,10 @@ def _add_bench(sub, func: Handler) -> None:
     p = sub.add_parser("bench", help="speed of renderer, inference and training beside their "
                                      "anchors",
                        description="Renderer ms/frame, inference ms/frame (batch 1, one core: "
-                                   "stock eager torch, the node's float and int8 runtimes) and "
-                                   "training images/s, each beside its anchor (the 0.25 ms target,"
-                                   " the GAP8's 20.8 ms, ~270 images/s on 2 cores), measured "
+                                   "stock eager torch, the node's float and int8 runtimes), "
+                                   "dataset samples/s (one worker) and training images/s, each "
+                                   "beside its anchor (the 0.25 ms target, the GAP8's 20.8 ms, "
+                                   "the 2,000 samples/s target, ~270 images/s on 2 cores), measured "
                                    "side by side in one run; medians over repeats "
                                    "(bench.perception).")
     p.add_argument("--json", action="store_true",

@@ -13,12 +13,13 @@ ROW_KEYS = {"name", "value", "unit", "anchor", "anchor_value", "speedup", "vs_ea
 
 @pytest.mark.slow
 def test_smoke_run_reports_every_row_with_its_anchor():
-    result = run_bench(1, block=1, train_epochs=1, train_batches=1, models=("stateless",))
+    result = run_bench(1, block=1, train_epochs=1, train_batches=1, models=("stateless",),
+                       dataset_samples=34, dataset_repeats=1)
     rows = {r["name"]: r for r in result["rows"]}
     assert set(rows) == {
         "renderer, follow at 1.5 m", "renderer, follow at 6 m",
         "inference stateless, stock eager torch float", "inference stateless, runtime float",
-        "inference stateless, runtime int8",
+        "inference stateless, runtime int8", "dataset generation, 34 samples, 1 worker",
         "training mlp, batch 64 with augmentation, 2 threads"}
     for row in rows.values():
         assert set(row) == ROW_KEYS
@@ -34,6 +35,7 @@ def test_smoke_run_reports_every_row_with_its_anchor():
 def test_speedup_is_how_many_times_faster_than_the_anchor():
     assert BenchRow("t", 0.5, "ms/frame", "GAP8", 20.8, 3).speedup == pytest.approx(41.6)
     assert BenchRow("r", 135.0, "images/s", "ref", 270.0, 3).speedup == pytest.approx(0.5)
+    assert BenchRow("d", 3000.0, "samples/s", "target", 2000.0, 3).speedup == pytest.approx(1.5)
 
 
 def test_interleaved_timing_runs_one_untimed_block_then_the_repeats():
