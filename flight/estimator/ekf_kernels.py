@@ -333,7 +333,10 @@ def finalize(x, p, q, r, limits):
     to the new attitude (the covariance correction), zero the error. Returns whether
     position and velocity are within the supervisor's bounds."""
     v0, v1, v2 = x[D0], x[D1], x[D2]
-    big = max(abs(v0), abs(v1), abs(v2))
+    # Python's max(|v0|, |v1|, |v2|) spelled out: a NaN first keeps it NaN (no fold).
+    big = abs(v0)
+    big = abs(v1) if abs(v1) > big else big
+    big = abs(v2) if abs(v2) > big else big
     if FOLD_MIN_RAD < big < FOLD_MAX_RAD:
         w, qx, qy, qz = rotate_by(q, v0, v1, v2)
         set_attitude(q, r, w, qx, qy, qz)
