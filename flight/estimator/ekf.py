@@ -40,8 +40,8 @@ after the gyro calibration assuming the drone is still, which a scenario that ta
 
 The arithmetic runs in compiled kernels (``flight.estimator.ekf_kernels``, numba), one per
 firmware function; :func:`warm_up` compiles or loads them before a flight. Their loops sum
-in a fixed order where the numpy version of this filter called BLAS: the same filter to
-rounding (~1e-15 relative per step), not the same bits.
+in a fixed index order, not in BLAS's: filterpy's numpy algebra, the tests' reference,
+agrees to rounding (~1e-15 relative per step), not bit for bit.
 """
 
 from __future__ import annotations
@@ -63,9 +63,6 @@ from flight.messages import (
     StateEstimate,
     Vec3,
 )
-
-__all__ = ["GRAVITY", "KalmanConfig", "KalmanEstimator", "warm_up"]
-
 
 @dataclass(frozen=True)
 class KalmanConfig:
@@ -335,9 +332,10 @@ class KalmanEstimator(Estimator):
 
 
 def warm_up() -> None:
-    """Compile the EKF's kernels now, or load them from numba's cache (a few hundred ms):
-    call it before forking workers or before a flight, so that the first prediction does
-    not pause for the compilation. Runs a filter through every kernel on still samples."""
+    """Compile the EKF's kernels now (~3 s of one core after an install or a change of
+    ``ekf_kernels``), or load them from numba's cache (~0.2 s): call it before forking
+    workers or before a flight, so that the first prediction does not pause for it. Runs a
+    filter through every kernel on still samples, with the argument types of a flight."""
     ekf = KalmanEstimator()
     t_ns = 0
     while not ekf.ready:  # the gyro-bias calibration: a little over 1 s of samples

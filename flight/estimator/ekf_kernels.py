@@ -2,8 +2,8 @@
 firmware function of ``kalman_core.c``, working in place on the filter's arrays.
 
 Why compiled: on 9×9 matrices each numpy call costs ~1 µs of dispatch against a few ns
-of arithmetic, and a prediction or a flow update took 10-20 numpy calls; a kernel call
-costs ~0.1-0.3 µs and its loops are a few thousand flops.
+of arithmetic, and a prediction or a flow update is 10-20 such steps; a kernel call costs
+~0.1-0.3 µs and its loops are a few thousand flops (~1 µs).
 
 The filter's arrays (all float64, owned by the estimator, changed in place):
 
@@ -13,26 +13,29 @@ The filter's arrays (all float64, owned by the estimator, changed in place):
 - ``q`` (4,): the attitude quaternion (w, x, y, z), body → world;
 - ``r`` (3, 3): the body → world rotation matrix of ``q`` (kept: every step reads it).
 
-Every kernel sums in a fixed order (plain loops, row by column), so results are the same
-on every machine with IEEE doubles, but not those of numpy's BLAS calls, which round
-differently (the filters agree to ~1e-15 relative; ``tests/flight/test_estimator.py``
-compares them with filterpy's KalmanFilter). The quaternion helpers are the formulas of
+Every kernel sums in a fixed index order (plain loops, row by column), so its results do
+not depend on the BLAS build, and differ from numpy's BLAS products by rounding only:
+``tests/flight/test_ekf_kernels.py`` compares the kernels with filterpy's KalmanFilter
+to 1e-12 relative, and a whole flight's estimates stay within ~1e-15 of the numpy
+algebra's. The quaternion helpers are the formulas of
 ``flight.estimator.quaternion`` (the Mahony filter's, on tuples), repeated here because
 numba can only inline compiled functions of the same module into a cached kernel (its
 cache checks only the file of the kernel it compiled); a test checks that both agree
 bit for bit.
 
-Compiled settings: ``cache=True`` (machine code kept in ``__pycache__`` between
-processes), ``error_model="numpy"`` (a division by zero gives inf/NaN as numpy does, so a
+Compiled settings: ``cache=True`` (machine code kept between processes in this
+package's ``__pycache__``, or numba's per-user cache where that is read-only), ``error_model="numpy"`` (a division by zero gives inf/NaN as numpy does, so a
 diverging filter trips the supervisor's bounds instead of raising), no fastmath (IEEE
 order of operations, as the firmware's C without -ffast-math). A kernel compiles on its
-first call in a process that finds no cached code for it; ``flight.estimator.ekf.warm_up``
-compiles or loads them all up front.
+first call in a process that finds no cached code for it (after an install or an edit of
+this file: ~3 s of one core), and loads in ~0.2 s otherwise;
+``flight.estimator.ekf.warm_up`` does either for all of them up front.
 """
 
 from __future__ import annotations
 
 import math
+
 import numba
 import numpy as np
 
@@ -48,7 +51,6 @@ _EPS = 1e-6
 # State indices (kalman_core.h KC_STATE_*).
 X, Y, Z, PX, PY, PZ, D0, D1, D2 = range(9)
 DIM = 9
-
 
 #: Indices into ``limits``, the float64 array of the filter's bounds: kalman_core.c
 #: MAX_COVARIANCE / MIN_COVARIANCE (on P's entries / diagonal), kalman_supervisor.c

@@ -6,6 +6,10 @@ normalisations. Frames: ``body`` x forward, y left, z up; ``world`` z up (docs/d
 The simulator's own rotations (`sitl.rotation`) use the unit-quaternion form
 1 − 2(y² + z²); the two agree to rounding for unit quaternions but not bit for bit, and
 each side's flights are pinned by its own form, so the two are kept apart on purpose.
+
+``flight.estimator.ekf_kernels`` repeats these formulas, compiled, for the EKF (a compiled
+kernel can only inline functions of its own module); its tests hold the two to the same
+bits.
 """
 
 from __future__ import annotations
