@@ -177,9 +177,14 @@ def _run_flight(args: argparse.Namespace, scenario, perception, node,
     # interrupted): an existing file is replaced only by a whole new log, and a run
     # rejected before it flies leaves nothing behind.
     partial = out.with_name(out.name + ".partial")
+    # Load (or compile) the compiled code before the first tick, while the node starts:
+    # the EKF's kernels, and the renderer's (else the first frame would keep the node
+    # waiting).
+    if scenario.flight.pilot == "flight" and scenario.flight.estimator == "kalman":
+        from flight.estimator.ekf import warm_up as warm_up_estimator
+
+        warm_up_estimator()
     if node is not None:
-        # Load (or compile) the renderer's kernels while the node starts, not at the first
-        # frame, when the node would be waiting for it.
         from sitl.scene.render import warm_up
 
         warm_up()

@@ -116,12 +116,17 @@ def run_campaign(options: CampaignOptions, progress: bool = True) -> CampaignRep
     settings = RunnerSettings(str(out.resolve()), manifest.campaign, grid.duration_s, grid.int8,
                               options.camera_every)
     start_node = bool(grid.cnn_models)
-    if start_node and todo:
-        # The camera renders only for a CNN. Compile its kernels here, once, or load them:
-        # workers started after this only load the cache, none compiles beside another.
-        from sitl.scene.render import warm_up
+    if todo:
+        # The EKF's kernels, and the camera's for a CNN (it renders only for one): compiled
+        # here, once, or loaded, so that workers started after this only load the cache and
+        # none compiles beside another.
+        from flight.estimator.ekf import warm_up as warm_up_estimator
 
-        warm_up()
+        warm_up_estimator()
+        if start_node:
+            from sitl.scene.render import warm_up
+
+            warm_up()
     local_workers = min(options.workers or os.cpu_count() or 1, max(1, len(todo)))
     if options.executor == "ray":
         results = ray_results(todo, settings, options.workers, start_node, options.address)
