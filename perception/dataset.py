@@ -50,10 +50,11 @@ import numpy as np
 from perception.data import DatasetWriter, wrap_angle
 from sitl.rotation import quat_from_euler
 from sitl.scene.camera import DEFAULT_CAMERA, CameraConfig, CameraModel, camera_pose
-from sitl.scene.render import render, warm_up
+from sitl.scene.body_batch import head_heights, pose_bodies
+from sitl.scene.render import draw_into, warm_up
 from sitl.scene.room import Room
 from sitl.scene.snapshot import Scene
-from sitl.scene.subject import SubjectPose, SubjectSpec, body, head_pose
+from sitl.scene.subject import SubjectPose, SubjectSpec, body
 from sitl.scene.target import base_pose
 from sitl.truth import DroneTruth
 
@@ -146,8 +147,7 @@ def _draw_samples(rng: np.random.Generator, first: int, n: int, cam_cfg: CameraC
     kind = rng.random(n)
     posture = np.where(kind < P_STANDING, 0.0,
                        np.where(kind < P_STANDING + P_KNEELING, 1.0, rng.random(n)))
-    head_z = np.array([head_pose(SUBJECTS[s], SubjectPose(0.0, 0.0, 0.0, float(p)))[0][2]
-                       for s, p in zip(subject_ids.tolist(), posture.tolist())])
+    head_z = head_heights([SUBJECTS[s] for s in subject_ids.tolist()], posture.tolist())
     envelope = rng.random(n) < P_ENVELOPE
     dist = np.where(envelope, rng.uniform(*ENVELOPE_DISTANCE_M, n), rng.uniform(*DISTANCE_M, n))
     half = _hfov_half(cam_cfg) + BEARING_MARGIN_RAD
@@ -175,14 +175,8 @@ def _draw_samples(rng: np.random.Generator, first: int, n: int, cam_cfg: CameraC
                   brightness)
 
 
-def generate_chunk(seed: int, index: int, n: int, config: CameraConfig = DEFAULT_CAMERA,
-                   return_scenes: bool = False):
-    """Samples ``index*CHUNK .. index*CHUNK + n`` of the dataset for `seed`: frames (uint8
-    n x H x W), labels (float32 n x 4), state (float32 n x 2: pitch, roll), subject
-    (int16 n). With `return_scenes`, also a list of (Scene, CameraPose, CameraConfig,
-    (roll, pitch, yaw)) as rendered."""
-    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index,)))
-    # Per chunk: room geometry and look, camera sensor.
+def _chunk_look(rng: np.random.Generator, config: CameraConfig) -> tuple[Room, CameraConfig]:
+    """A chunk's room (geometry, look, lighting) and camera sensor, drawn from `rng`."""
     sx, sy = rng.uniform(*ROOM_SIZE_M, 2)
     room = Room(size_x_m=float(sx), size_y_m=float(sy),
                 height_m=float(rng.uniform(*ROOM_HEIGHT_M)),
@@ -191,47 +185,65 @@ def generate_chunk(seed: int, index: int, n: int, config: CameraConfig = DEFAULT
                       gain=float(rng.uniform(0.8, 1.25)),
                       read_noise_grey=float(rng.uniform(1.0, 4.0)),
                       blur_sigma_px=float(rng.uniform(0.3, 0.8)))
-    sensor = CameraModel(cam_cfg)
-    mount = cam_cfg.mount_position_m
-    # Per sample, vectorised draws.
-    d = _draw_samples(rng, index * CHUNK, n, cam_cfg)
-    lo_x, lo_y = room.origin_x_m + WALL_MARGIN_M, room.origin_y_m + WALL_MARGIN_M
-    span_x, span_y = sx - 2 * WALL_MARGIN_M, sy - 2 * WALL_MARGIN_M
+    return room, cam_cfg
 
-    frames = np.empty((n, cam_cfg.height_px, cam_cfg.width_px), np.uint8)
+
+def _drone_positions(d: _Draws, room: Room) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Drone positions (n x 3, world, m) and the camera-to-head horizontal offsets dx, dy
+    (n each, m). The camera is ~3 cm from the drone's centre, so the drone is placed in
+    the box that keeps both it and the subject (offset from the camera) inside the wall
+    margins (camera ≈ drone within the mount's size)."""
+    dx = d.dist * np.array([math.cos(b) for b in d.bearing.tolist()])
+    dy = d.dist * np.array([math.sin(b) for b in d.bearing.tolist()])
+    lo_x, lo_y = room.origin_x_m + WALL_MARGIN_M, room.origin_y_m + WALL_MARGIN_M
+    span_x, span_y = room.size_x_m - 2 * WALL_MARGIN_M, room.size_y_m - 2 * WALL_MARGIN_M
+    x_min = lo_x + np.maximum(0.0, -dx) + 0.05
+    y_min = lo_y + np.maximum(0.0, -dy) + 0.05
+    x_span = np.maximum(0.0, span_x - np.abs(dx) - 0.1)
+    y_span = np.maximum(0.0, span_y - np.abs(dy) - 0.1)
+    drone = np.column_stack((x_min + d.place[:, 0] * x_span, y_min + d.place[:, 1] * y_span,
+                             d.height))
+    return drone, dx, dy
+
+
+def generate_chunk(seed: int, index: int, n: int, config: CameraConfig = DEFAULT_CAMERA,
+                   return_scenes: bool = False):
+    """Samples ``index*CHUNK .. index*CHUNK + n`` of the dataset for `seed`: frames (uint8
+    n x H x W), labels (float32 n x 4), state (float32 n x 2: pitch, roll), subject
+    (int16 n). With `return_scenes`, also a list of (Scene, CameraPose, CameraConfig,
+    (roll, pitch, yaw)) as rendered."""
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index,)))
+    room, cam_cfg = _chunk_look(rng, config)
+    d = _draw_samples(rng, index * CHUNK, n, cam_cfg)
+    drone, dx, dy = _drone_positions(d, room)
+    euler = list(zip(d.roll.tolist(), d.pitch.tolist(), d.yaw.tolist()))
+    quats = [quat_from_euler(*e) for e in euler]
+    cams = [camera_pose(p, q, cam_cfg) for p, q in zip(drone, quats)]
+    specs = [SUBJECTS[s] for s in d.subject_ids.tolist()]
+    poses = [SubjectPose(float(cam.position[0] + x), float(cam.position[1] + y), facing,
+                         posture)
+             for cam, x, y, facing, posture in zip(cams, dx, dy, d.facing.tolist(),
+                                                   d.posture.tolist())]
+    bodies = pose_bodies(specs, poses)
+    images = np.zeros((n, cam_cfg.height_px, cam_cfg.width_px), np.float32)
+    for i, cam in enumerate(cams):
+        draw_into(images[i], room, bodies.draw(i), cam, cam_cfg)
+    images *= d.brightness[:, None, None]
+    frames = CameraModel(cam_cfg).capture_all(images, rng)
     labels = np.empty((n, 4), np.float32)
-    scenes = []
-    for i in range(n):
-        q = quat_from_euler(float(d.roll[i]), float(d.pitch[i]), float(d.yaw[i]))
-        # Camera-to-head horizontal offset; the camera is ~3 cm from the drone's centre,
-        # so place the drone, then the subject relative to the camera.
-        dx, dy = d.dist[i] * math.cos(d.bearing[i]), d.dist[i] * math.sin(d.bearing[i])
-        # Box holding both (camera ≈ drone within mount size): drone x in a range that
-        # keeps drone and subject inside the margins.
-        x_min = lo_x + max(0.0, -dx) + 0.05
-        y_min = lo_y + max(0.0, -dy) + 0.05
-        x_span = max(0.0, span_x - abs(dx) - 0.1)
-        y_span = max(0.0, span_y - abs(dy) - 0.1)
-        drone = (x_min + d.place[i, 0] * x_span, y_min + d.place[i, 1] * y_span, float(d.height[i]))
-        cam = camera_pose(drone, q, cam_cfg)
-        spec = SUBJECTS[d.subject_ids[i]]
-        pose = SubjectPose(float(cam.position[0] + dx), float(cam.position[1] + dy),
-                           float(d.facing[i]), float(d.posture[i]))
-        b = body(spec, pose)
-        scene = Scene(0.0, room, spec, pose, b)
-        image = render(scene, cam, cam_cfg)
-        image *= d.brightness[i]
-        frames[i] = sensor.capture(image, rng)
-        truth = DroneTruth(0, drone, _ZERO3, q, (float(d.roll[i]), float(d.pitch[i]),
-                                                 float(d.yaw[i])),
-                           _ZERO3, (0.0, 0.0, 9.81), (0.0, 0.0, 0.0, 0.0), False)
-        labels[i] = base_pose(truth, mount, b.head_position, b.head_yaw)
-        if return_scenes:
-            scenes.append((scene, cam, cam_cfg, truth.euler))
+    truths = [DroneTruth(0, tuple(p), _ZERO3, q, e, _ZERO3, (0.0, 0.0, 9.81),
+                         (0.0, 0.0, 0.0, 0.0), False)
+              for p, q, e in zip(drone.tolist(), quats, euler)]
+    for i, (truth, head, pose) in enumerate(zip(truths, bodies.head_position.tolist(), poses)):
+        labels[i] = base_pose(truth, cam_cfg.mount_position_m, head, pose.yaw_rad)
     labels[:, 3] = wrap_angle(labels[:, 3])
     state = np.stack((d.pitch, d.roll), axis=1).astype(np.float32)
     out = (frames, labels, state, d.subject_ids)
-    return (*out, scenes) if return_scenes else out
+    if not return_scenes:
+        return out
+    scenes = [(Scene(0.0, room, spec, pose, body(spec, pose)), cam, cam_cfg, truth.euler)
+              for spec, pose, cam, truth in zip(specs, poses, cams, truths)]
+    return (*out, scenes)
 
 
 def _init_worker() -> None:

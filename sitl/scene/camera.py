@@ -210,6 +210,26 @@ class CameraModel:
                       self._gain, frame)
         return frame
 
+    def capture_all(self, images_linear: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """The uint8 frames (n × height × width) of n linear images (n × height × width
+        float32, left unchanged): the same as `capture` of each in turn with `rng`, whose
+        read noise is drawn here for all of them at once."""
+        c = self.config
+        if images_linear.shape[1:] != (c.height_px, c.width_px):
+            raise ValueError(f"images must be n×{c.height_px}×{c.width_px}, "
+                             f"got {images_linear.shape}")
+        if self._motion_kernel is not None or not len(self._noise_table):
+            return np.stack([self.capture(image, rng) for image in images_linear])
+        images = np.ascontiguousarray(images_linear, np.float32)
+        n, pixels = len(images), c.height_px * c.width_px
+        words = -(-pixels // 4)   # what `capture` draws per image, of which it uses `pixels`
+        noise = rng.bit_generator.random_raw(n * words).view(np.uint16).reshape(n, 4 * words)
+        frames = np.empty(images.shape, np.uint8)
+        for image, noise_index, frame in zip(images, noise[:, :pixels], frames):
+            sensor.capture(image, self._blur_taps, self._grey_per_radiance, noise_index,
+                           self._noise_table, self._gain, frame)
+        return frames
+
 
 _NO_NOISE = np.empty(0, np.uint16)
 

@@ -187,18 +187,19 @@ _room_draw = _ByIdentity(_room)
 
 
 @dataclass(frozen=True, slots=True)
-class _BodyDraw:
-    """A body as `sitl.scene.kernels.body.draw_body` takes it (world, m): capsules (n, 11:
-    end a, end b, radius at a, at b, RGB), ellipsoids (N, 13: centre, semi-axes,
-    orientation quaternion, RGB), boxes (M, 13: centre, edge lengths, orientation, RGB)."""
+class BodyDraw:
+    """A body as `sitl.scene.kernels.body.draw_body` takes it (world, m; C-contiguous
+    float64): capsules (n, 11: end a, end b, radius at a, at b, RGB), ellipsoids (N, 13:
+    centre, semi-axes, orientation quaternion, RGB), boxes (M, 13: centre, edge lengths,
+    orientation, RGB)."""
 
     capsules: np.ndarray
     ellipsoids: np.ndarray
     boxes: np.ndarray
 
 
-def _prepare_body(b: Body) -> _BodyDraw:
-    return _BodyDraw(
+def _prepare_body(b: Body) -> BodyDraw:
+    return BodyDraw(
         np.array([(*k.a, *k.b, k.radius_a, k.radius_b, *k.rgb) for k in b.capsules],
                  float).reshape(-1, 11),
         np.array([(*e.centre, *e.radii, *e.orientation, *e.rgb) for e in b.ellipsoids],
@@ -214,15 +215,23 @@ def render(scene: Scene, pose: CameraPose, config: CameraConfig = DEFAULT_CAMERA
     """Linear grey image (float32, height × width of `config`) of `scene` seen from a
     camera at `pose` (world; from `camera_pose`), which must lie inside the room."""
     out = np.zeros((config.height_px, config.width_px), np.float32)
-    room, b = _room_draw(scene.room), _body_draw(scene.body)
+    draw_into(out, scene.room, _body_draw(scene.body), pose, config)
+    return out
+
+
+def draw_into(out: np.ndarray, room: Room, b: BodyDraw, pose: CameraPose,
+              config: CameraConfig = DEFAULT_CAMERA) -> None:
+    """`render` of the room and a body already in the kernel's arrays, drawn into `out`
+    (float32, height × width of `config`, C-contiguous, zeros): for callers that pose
+    many bodies at once (`sitl.scene.body_batch`) rather than one `Body` at a time."""
+    r = _room_draw(room)
     cam = np.ascontiguousarray(pose.position, float)
     rot = np.ascontiguousarray(pose.rotation, float)
     f, cx, cy = float(config.focal_px), float(config.cx_px), float(config.cy_px)
-    room_kernel.draw_room(out, room.corners, room.textures, room.starts, room.shapes,
-                          room.bases, cam, rot, f, cx, cy)
-    body_kernel.draw_body(out, b.capsules, b.ellipsoids, b.boxes, room.light_direction,
-                          room.light, cam, rot, f, cx, cy)
-    return out
+    room_kernel.draw_room(out, r.corners, r.textures, r.starts, r.shapes, r.bases, cam, rot,
+                          f, cx, cy)
+    body_kernel.draw_body(out, b.capsules, b.ellipsoids, b.boxes, r.light_direction, r.light,
+                          cam, rot, f, cx, cy)
 
 
 def warm_up() -> None:
