@@ -95,15 +95,20 @@ def _pattern(look: SurfaceLook, size_u_m: float, size_v_m: float) -> np.ndarray:
     u_m = (np.arange(w) + 0.5) / TEXELS_PER_M
     v_m = (np.arange(h) + 0.5) / TEXELS_PER_M
     g, c, s = look.grey, look.texture_contrast, look.texture_scale_m
+    # Each pattern is g·(1 + c·x) of a per-texel x, clipped to 0..1; the arithmetic runs in
+    # place, in the order the expression gives it (so, bit for bit, the same texels): the
+    # dataset generator makes six of these for every 64 frames.
     if look.texture == "flat":
-        pattern = np.full((h, w), g)
-    elif look.texture == "noise":
+        return np.full((h, w), np.clip(g, 0.0, 1.0), np.float32)
+    if look.texture == "noise":
         # Smooth noise of feature size `s`: white noise on an s-spaced grid, upsampled
         # bicubically (per texel when s is below the texel size), std c·g.
         gw, gh = min(w, math.ceil(size_u_m / s) + 1), min(h, math.ceil(size_v_m / s) + 1)
         n = cv2.resize(rng.standard_normal((gh, gw)).astype(np.float32), (w, h),
                        interpolation=cv2.INTER_CUBIC).astype(float)
-        pattern = g * (1.0 + c * (n - n.mean()) / max(n.std(), 1e-9))
+        pattern = n - n.mean()
+        pattern *= c
+        pattern /= max(n.std(), 1e-9)
     elif look.texture == "tiles":
         # Square tiles of side `s` at a random phase, each a little lighter or darker,
         # with grout lines c·g darker than the mean.
@@ -111,13 +116,18 @@ def _pattern(look: SurfaceLook, size_u_m: float, size_v_m: float) -> np.ndarray:
         fv = v_m / s + rng.uniform()
         iu, iv = np.floor(fu).astype(int), np.floor(fv).astype(int)
         shade = rng.uniform(-0.3, 0.3, (iv[-1] - iv[0] + 1, iu[-1] - iu[0] + 1))
-        pattern = g * (1.0 + c * shade[(iv - iv[0])[:, None], (iu - iu[0])[None, :]])
-        grout = ((fv % 1.0) < _GROUT)[:, None] | ((fu % 1.0) < _GROUT)[None, :]
-        pattern[grout] = g * (1.0 - c)
+        pattern = shade[(iv - iv[0])[:, None], (iu - iu[0])[None, :]]
+        pattern *= c
     else:  # stripes: bands of width `s` across u, alternately c·g lighter and darker
         band = np.floor(u_m / s + rng.uniform()).astype(int) % 2
-        pattern = np.broadcast_to(g * (1.0 + c * (2.0 * band - 1.0)), (h, w))
-    return np.clip(pattern, 0.0, 1.0).astype(np.float32)
+        row = np.clip(g * (1.0 + c * (2.0 * band - 1.0)), 0.0, 1.0).astype(np.float32)
+        return np.broadcast_to(row, (h, w)).copy()
+    pattern += 1.0
+    pattern *= g
+    if look.texture == "tiles":
+        grout = ((fv % 1.0) < _GROUT)[:, None] | ((fu % 1.0) < _GROUT)[None, :]
+        pattern[grout] = g * (1.0 - c)
+    return np.clip(pattern, 0.0, 1.0, out=pattern).astype(np.float32)
 
 
 @dataclass(frozen=True, slots=True)
@@ -138,21 +148,25 @@ class _RoomDraw:
 
 @functools.lru_cache(maxsize=32)
 def _room(room: Room) -> _RoomDraw:
-    corners, textures, bases = [], [], []
+    corners, patterns, shades, bases = [], [], [], []
     for s in room.surfaces():
         p0, eu, ev = np.array(s.corner), np.array(s.edge_u), np.array(s.edge_v)
         size_u, size_v = float(np.linalg.norm(eu)), float(np.linalg.norm(ev))
         cos_light = float(np.dot(s.normal, room.light_direction))
-        texture = _pattern(s.look, size_u, size_v) * np.float32(_shade(room, cos_light))
-        h, w = texture.shape
+        patterns.append(_pattern(s.look, size_u, size_v))
+        shades.append(np.float32(_shade(room, cos_light)))
+        h, w = patterns[-1].shape
         # Texel (s, t) has its centre at p0 + (s + ½)·eu/w + (t + ½)·ev/h (pixel centres
         # at integers).
         bases.append(np.column_stack((eu / w, ev / h, p0 + 0.5 * (eu / w + ev / h))))
         corners.append((p0, p0 + eu, p0 + eu + ev, p0 + ev))
-        textures.append(texture.astype(np.float32))
-    sizes = [t.size for t in textures]
-    return _RoomDraw(np.array(corners), np.concatenate([t.ravel() for t in textures]),
-                     np.cumsum([0] + sizes[:-1]), np.array([t.shape for t in textures]),
+    # The shaded textures, each written once, straight into the flat array the kernel reads.
+    sizes = [p.size for p in patterns]
+    starts = np.cumsum([0] + sizes[:-1])
+    textures = np.empty(sum(sizes), np.float32)
+    for pattern, shade, start in zip(patterns, shades, starts):
+        np.multiply(pattern, shade, out=textures[start:start + pattern.size].reshape(pattern.shape))
+    return _RoomDraw(np.array(corners), textures, starts, np.array([p.shape for p in patterns]),
                      np.array(bases), np.array(room.light_direction, float),
                      np.array((room.light_gain, room.ambient)))
 
