@@ -321,8 +321,11 @@ def generate(out: str | os.PathLike, n: int, seed: int, workers: int = 1,
         from tqdm import tqdm
         bar = tqdm(total=n, unit="sample", desc="dataset", smoothing=0.1)
     items = _chunks(n, seed)
-    # Compile or load the renderer's kernels here, once: forked workers inherit them.
-    warm_up()
+    if workers > 1:
+        # Compile or load the renderer's kernels here, once: forked workers inherit them.
+        # (One worker loads them at its first frame, at the same cost.) The dataset's
+        # camera has no motion blur.
+        warm_up(motion_blur=False)
     import cv2
     threads = cv2.getNumThreads()
     try:

@@ -248,14 +248,16 @@ def draw_into(out: np.ndarray, room: Room, b: BodyDraw, pose: CameraPose,
                           cam, rot, f, cx, cy)
 
 
-def warm_up() -> None:
+def warm_up(motion_blur: bool = True) -> None:
     """Compile the renderer's and the sensor's kernels now, or load them from the cache
     (`sitl.scene.kernels.jit`): call it before forking workers, so that each does not
-    compile or load them again."""
+    compile or load them again. `motion_blur` False leaves out the two kernels that only a
+    camera with motion blur runs (~25 ms to load)."""
     spec = builtin_subject(2)
     pose = SubjectPose(6.0, 0.0, math.pi, 0.0)
     scene = Scene(0.0, Room(), spec, pose, body(spec, pose))
     image = render(scene, camera_pose((4.5, 0.0, 1.6), (1.0, 0.0, 0.0, 0.0)))
     rng = np.random.default_rng(0)
     CameraModel(DEFAULT_CAMERA).capture(image, rng)
-    CameraModel(CameraConfig(motion_blur_px=2.0)).capture(image, rng)
+    if motion_blur:
+        CameraModel(CameraConfig(motion_blur_px=2.0)).capture(image, rng)
