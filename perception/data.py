@@ -72,6 +72,8 @@ from pathlib import Path
 
 import numpy as np
 
+from perception.npz_stream import NpzStream
+
 FORMAT = "statefly-frontnet-dataset"
 FORMAT_VERSION = 1
 FRAME_PX = 160          # HM01B0 binned mode cropped to 160x160 (docs/reference.md §3)
@@ -121,11 +123,15 @@ class DatasetWriter:
             ids seen.
         val_fraction: share of the non-test samples that go to validation.
         focal_px: focal length of the frames (for the pitch-crop geometry).
+        n_samples: how many samples will be added, if known: then each shard's frames go
+            to its file as they are added (`perception.npz_stream`; the same bytes)
+            rather than being held until the shard is full, and `close` checks the count.
     """
 
     def __init__(self, out_dir: str | os.PathLike, seed: int, data_version: str,
                  meta: Mapping | None = None, *, test_subjects: Iterable[int] | None = None,
-                 val_fraction: float = VAL_FRACTION, focal_px: float = FOCAL_PX) -> None:
+                 val_fraction: float = VAL_FRACTION, focal_px: float = FOCAL_PX,
+                 n_samples: int | None = None) -> None:
         self.out_dir = Path(out_dir)
         if self.out_dir.exists() and any(self.out_dir.iterdir()):
             raise DataError(f"{self.out_dir}: exists and is not empty; will not overwrite")
@@ -138,8 +144,13 @@ class DatasetWriter:
         self.test_subjects = None if test_subjects is None else sorted(map(int, test_subjects))
         self.val_fraction = float(val_fraction)
         self.focal_px = float(focal_px)
+        if n_samples is not None and n_samples < 1:
+            raise DataError(f"n_samples must be >= 1, got {n_samples}")
+        self._n_expected = n_samples
+        self._n_added = 0
         self._pending: dict[str, list[np.ndarray]] = {k: [] for k in _ARRAYS}
         self._n_pending = 0
+        self._stream: NpzStream | None = None   # the current shard's file, when streaming
         self._shards: list[dict] = []
         self._subjects: list[np.ndarray] = []
         self._closed = False
@@ -173,26 +184,57 @@ class DatasetWriter:
             raise DataError("subject ids must be in 0..32767")
         if offset.min(initial=0) < 0 or offset.max(initial=0) > FRAME_PX - WINDOW_ROWS:
             raise DataError(f"window_offset must be in 0..{FRAME_PX - WINDOW_ROWS}")
+        if self._n_expected is not None and self._n_added + n > self._n_expected:
+            self._abandon_stream()
+            raise DataError(f"more samples than the {self._n_expected} announced")
         chunk = {"frames": frames, "labels": labels, "state": state,
                  "subject": subject, "window_offset": offset}
         start = 0
         while start < n:
             take = min(n - start, SHARD_SAMPLES - self._n_pending)
             for key, array in chunk.items():
-                self._pending[key].append(np.asarray(array[start:start + take], _ARRAYS[key]))
+                piece = np.asarray(array[start:start + take], _ARRAYS[key])
+                if key == "frames" and self._n_expected is not None:
+                    self._shard_stream().write(piece)
+                else:
+                    self._pending[key].append(piece)
             self._n_pending += take
+            self._n_added += take
             start += take
             if self._n_pending == SHARD_SAMPLES:
                 self._flush()
 
+    def _shard_path(self) -> tuple[str, Path]:
+        name = f"shard-{len(self._shards):05d}.npz"
+        return name, self.out_dir / (name + ".tmp")
+
+    def _shard_stream(self) -> NpzStream:
+        """The current shard's file, its frames array sized for the shard's samples."""
+        if self._stream is None:
+            size = min(SHARD_SAMPLES, self._n_expected - self._n_added)
+            self._stream = NpzStream(self._shard_path()[1], "frames",
+                                     (size, FRAME_PX, FRAME_PX), _ARRAYS["frames"])
+        return self._stream
+
+    def _abandon_stream(self) -> None:
+        """Close the current shard's file, incomplete, before raising: no shard comes of
+        it (its name keeps the .tmp suffix)."""
+        if self._stream is not None:
+            self._stream.abandon()
+            self._stream = None
+
     def _flush(self) -> None:
         if not self._n_pending:
             return
-        arrays = {k: np.concatenate(v) for k, v in self._pending.items()}
-        name = f"shard-{len(self._shards):05d}.npz"
-        tmp = self.out_dir / (name + ".tmp")
-        with open(tmp, "wb") as f:
-            np.savez(f, **arrays)   # stored, not deflated: the reader memory-maps frames
+        name, tmp = self._shard_path()
+        if self._stream is not None:
+            arrays = {k: np.concatenate(v) for k, v in self._pending.items() if k != "frames"}
+            self._stream.finish(arrays)
+            self._stream = None
+        else:
+            arrays = {k: np.concatenate(v) for k, v in self._pending.items()}
+            with open(tmp, "wb") as f:
+                np.savez(f, **arrays)   # stored, not deflated: the reader memory-maps frames
         os.replace(tmp, self.out_dir / name)
         self._shards.append({"file": name, "n": self._n_pending,
                              "sha256": sha256_file(self.out_dir / name)})
@@ -204,6 +246,10 @@ class DatasetWriter:
         """Write the last shard, the splits and the manifest; returns the manifest."""
         if self._closed:
             raise DataError("writer is closed")
+        if self._n_expected is not None and self._n_added != self._n_expected:
+            self._abandon_stream()
+            raise DataError(f"{self._n_added} samples added of the {self._n_expected} "
+                            "announced")
         self._flush()
         self._closed = True
         if not self._shards:

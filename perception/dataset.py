@@ -315,7 +315,7 @@ def generate(out: str | os.PathLike, n: int, seed: int, workers: int = 1,
     if n < N_SUBJECTS:
         raise ValueError(f"n must be >= {N_SUBJECTS} (one sample per subject at least)")
     writer = DatasetWriter(Path(out), seed=seed, data_version=DATA_VERSION, meta=meta(),
-                           test_subjects=TEST_SUBJECTS)
+                           test_subjects=TEST_SUBJECTS, n_samples=n)
     bar = None
     if progress:
         from tqdm import tqdm
