@@ -225,11 +225,16 @@ def generate_chunk(seed: int, index: int, n: int, config: CameraConfig = DEFAULT
              for cam, x, y, facing, posture in zip(cams, dx, dy, d.facing.tolist(),
                                                    d.posture.tolist())]
     bodies = pose_bodies(specs, poses)
-    images = np.zeros((n, cam_cfg.height_px, cam_cfg.width_px), np.float32)
+    sensor = CameraModel(cam_cfg)
+    noise = sensor.draw_noise(rng, n)   # the rng's last use: as n captures would draw it
+    # One image at a time, drawn, brightened and exposed while it is in the cache.
+    image = np.empty((cam_cfg.height_px, cam_cfg.width_px), np.float32)
+    frames = np.empty((n, *image.shape), np.uint8)
     for i, cam in enumerate(cams):
-        draw_into(images[i], room, bodies.draw(i), cam, cam_cfg)
-    images *= d.brightness[:, None, None]
-    frames = CameraModel(cam_cfg).capture_all(images, rng)
+        image.fill(0.0)
+        draw_into(image, room, bodies.draw(i), cam, cam_cfg)
+        image *= d.brightness[i]
+        sensor.expose_into(image, noise[i], frames[i])
     labels = np.empty((n, 4), np.float32)
     truths = [DroneTruth(0, tuple(p), _ZERO3, q, e, _ZERO3, (0.0, 0.0, 9.81),
                          (0.0, 0.0, 0.0, 0.0), False)

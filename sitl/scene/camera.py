@@ -183,22 +183,33 @@ class CameraModel:
 
     def capture(self, image_linear: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """The uint8 frame (height × width) for a linear image of the same size (left
-        unchanged); the read noise is drawn from `rng`: 16-bit indices into the noise
-        table, four from each 64-bit word of ``rng.bit_generator.random_raw`` (low bits
-        first), one per pixel in row-major order."""
-        c = self.config
-        if image_linear.shape != (c.height_px, c.width_px):
-            raise ValueError(f"image must be {c.height_px}×{c.width_px}, "
-                             f"got {image_linear.shape}")
-        img = np.ascontiguousarray(image_linear, np.float32)
-        pixels = img.size
-        noise_index = (rng.bit_generator.random_raw(-(-pixels // 4)).view(np.uint16)[:pixels]
-                       if len(self._noise_table) else _NO_NOISE)
-        frame = np.empty(img.shape, np.uint8)
+        unchanged); the read noise is drawn from `rng` (`draw_noise`)."""
+        image = self._image(image_linear)
+        frame = np.empty(image.shape, np.uint8)
+        self.expose_into(image, self.draw_noise(rng, 1)[0], frame)
+        return frame
+
+    def draw_noise(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """The read noise of n frames as `capture` draws it from `rng`, frame after frame:
+        16-bit indices into the noise table (n × pixels uint16; n × 0 without read noise),
+        four from each 64-bit word of ``rng.bit_generator.random_raw`` (low bits first),
+        one per pixel in row-major order."""
+        if not len(self._noise_table):
+            return np.empty((n, 0), np.uint16)
+        pixels = self.config.height_px * self.config.width_px
+        words = -(-pixels // 4)
+        return rng.bit_generator.random_raw(n * words).view(np.uint16).reshape(n, 4 * words)[
+            :, :pixels]
+
+    def expose_into(self, image_linear: np.ndarray, noise_index: np.ndarray,
+                    frame: np.ndarray) -> None:
+        """`capture` with the read noise given (a row of `draw_noise`): the uint8 frame of a
+        linear image (left unchanged) into `frame` (height × width, C-contiguous)."""
+        img = self._image(image_linear)
         if self._motion_kernel is None:
             sensor.capture(img, self._blur_taps, self._grey_per_radiance, noise_index,
                            self._noise_table, self._gain, frame)
-            return frame
+            return
         blurred = np.empty_like(img)
         if len(self._blur_taps) > 1:
             sensor.blur(img, self._blur_taps, blurred)
@@ -209,30 +220,15 @@ class CameraModel:
         streaked = cv2.filter2D(blurred, -1, self._motion_kernel, borderType=cv2.BORDER_REPLICATE)
         sensor.expose(streaked, self._grey_per_radiance, noise_index, self._noise_table,
                       self._gain, frame)
-        return frame
 
-    def capture_all(self, images_linear: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """The uint8 frames (n × height × width) of n linear images (n × height × width
-        float32, left unchanged): the same as `capture` of each in turn with `rng`, whose
-        read noise is drawn here for all of them at once."""
+    def _image(self, image_linear: np.ndarray) -> np.ndarray:
         c = self.config
-        if images_linear.shape[1:] != (c.height_px, c.width_px):
-            raise ValueError(f"images must be n×{c.height_px}×{c.width_px}, "
-                             f"got {images_linear.shape}")
-        if self._motion_kernel is not None or not len(self._noise_table):
-            return np.stack([self.capture(image, rng) for image in images_linear])
-        images = np.ascontiguousarray(images_linear, np.float32)
-        n, pixels = len(images), c.height_px * c.width_px
-        words = -(-pixels // 4)   # what `capture` draws per image, of which it uses `pixels`
-        noise = rng.bit_generator.random_raw(n * words).view(np.uint16).reshape(n, 4 * words)
-        frames = np.empty(images.shape, np.uint8)
-        for image, noise_index, frame in zip(images, noise[:, :pixels], frames):
-            sensor.capture(image, self._blur_taps, self._grey_per_radiance, noise_index,
-                           self._noise_table, self._gain, frame)
-        return frames
+        if image_linear.shape != (c.height_px, c.width_px):
+            raise ValueError(f"image must be {c.height_px}×{c.width_px}, "
+                             f"got {image_linear.shape}")
+        return np.ascontiguousarray(image_linear, np.float32)
 
 
-_NO_NOISE = np.empty(0, np.uint16)
 
 
 def _gaussian_taps(sigma_px: float) -> np.ndarray:

@@ -4,11 +4,9 @@ renderer makes of `subject.body` one pose at a time, and draw the same image."""
 import math
 
 import numpy as np
-import pytest
 
 from bench.render import follow_view
 from sitl.scene.body_batch import head_heights, pose_bodies
-from sitl.scene.camera import CameraConfig, CameraModel
 from sitl.scene.render import _prepare_body, draw_into, render
 from sitl.scene.snapshot import Scene
 from sitl.scene.subject import SubjectPose, body, builtin_subject, head_pose
@@ -55,18 +53,3 @@ def test_drawn_from_the_arrays_the_image_is_the_render_of_the_scene():
         draw_into(out, scene.room, batch.draw(i), cam)
         expected = render(Scene(0.0, scene.room, spec, pose, body(spec, pose)), cam)
         assert np.array_equal(out, expected)
-
-
-@pytest.mark.parametrize("cfg", [CameraConfig(), CameraConfig(read_noise_grey=0.0),
-                                 CameraConfig(motion_blur_px=2.0)])
-def test_capture_all_is_capture_of_each_in_turn(cfg):
-    img = render(*follow_view(2.0))
-    images = np.stack([img, 0.5 * img, img[::-1].copy()])
-    cam = CameraModel(cfg)
-    rng = np.random.default_rng(4)
-    expected = np.stack([cam.capture(image, rng) for image in images])
-    assert np.array_equal(cam.capture_all(images, np.random.default_rng(4)), expected)
-    # ... and leaves the generator where those calls left it.
-    after = np.random.default_rng(4)
-    cam.capture_all(images, after)
-    assert after.random() == rng.random()
