@@ -34,8 +34,14 @@ Sampling (per sample unless noted; all from numpy Generators seeded by ``seed``)
 Determinism: chunk k draws from ``SeedSequence(seed, spawn_key=(k,))``, so the data depend
 on the seed and ``n`` only, never on the worker count.
 
-Labels: ``sitl.oracle.base_pose`` of the head at render time, from a ``DroneTruth`` of the
-rendered attitude and the camera config's mount offset.
+Labels: ``sitl.scene.target.base_pose`` of the head at render time (``base_poses``: the
+same arithmetic for a chunk at once), for the rendered attitude and the camera config's
+mount offset.
+
+Speed: a chunk's bodies, camera poses and labels are computed for all its samples
+together (numpy, operation for operation the one-sample functions' arithmetic:
+tests/perception/test_dataset_reference.py), so that per frame only the three kernels
+(room, body, sensor) run.
 """
 
 from __future__ import annotations
@@ -49,14 +55,13 @@ import numpy as np
 
 from perception.data import DatasetWriter, wrap_angle
 from sitl.rotation import quat_from_euler
-from sitl.scene.camera import DEFAULT_CAMERA, CameraConfig, CameraModel, camera_pose
+from sitl.scene.camera import DEFAULT_CAMERA, CameraConfig, CameraModel, camera_poses
 from sitl.scene.body_batch import head_heights, pose_bodies
 from sitl.scene.render import draw_into, warm_up
 from sitl.scene.room import Room
 from sitl.scene.snapshot import Scene
 from sitl.scene.subject import SubjectPose, SubjectSpec, body
-from sitl.scene.target import base_pose
-from sitl.truth import DroneTruth
+from sitl.scene.target import base_poses
 
 # 2: the subject's face and shirt front differ from the back, forearms forward; the
 # envelope-weighted sampling above. 3: the envelope's drone height from the head's angle
@@ -87,7 +92,6 @@ ROOM_SIZE_M = (8.0, 15.0)
 ROOM_HEIGHT_M = (2.5, 3.5)
 WALL_MARGIN_M = 0.5
 
-_ZERO3 = (0.0, 0.0, 0.0)
 
 
 def _colour(rng: np.random.Generator, lo: float = 0.05, hi: float = 0.95):
@@ -217,8 +221,8 @@ def generate_chunk(seed: int, index: int, n: int, config: CameraConfig = DEFAULT
     d = _draw_samples(rng, index * CHUNK, n, cam_cfg)
     drone, dx, dy = _drone_positions(d, room)
     euler = list(zip(d.roll.tolist(), d.pitch.tolist(), d.yaw.tolist()))
-    quats = [quat_from_euler(*e) for e in euler]
-    cams = [camera_pose(p, q, cam_cfg) for p, q in zip(drone, quats)]
+    quats = np.array([quat_from_euler(*e) for e in euler])
+    cams = camera_poses(drone, quats, cam_cfg)
     specs = [SUBJECTS[s] for s in d.subject_ids.tolist()]
     poses = [SubjectPose(float(cam.position[0] + x), float(cam.position[1] + y), facing,
                          posture)
@@ -235,19 +239,16 @@ def generate_chunk(seed: int, index: int, n: int, config: CameraConfig = DEFAULT
         draw_into(image, room, bodies.draw(i), cam, cam_cfg)
         image *= d.brightness[i]
         sensor.expose_into(image, noise[i], frames[i])
-    labels = np.empty((n, 4), np.float32)
-    truths = [DroneTruth(0, tuple(p), _ZERO3, q, e, _ZERO3, (0.0, 0.0, 9.81),
-                         (0.0, 0.0, 0.0, 0.0), False)
-              for p, q, e in zip(drone.tolist(), quats, euler)]
-    for i, (truth, head, pose) in enumerate(zip(truths, bodies.head_position.tolist(), poses)):
-        labels[i] = base_pose(truth, cam_cfg.mount_position_m, head, pose.yaw_rad)
+    # Labels: the head in the rendered drone's base frame (`sitl.scene.target.base_pose`).
+    labels = base_poses(drone, quats, d.yaw, cam_cfg.mount_position_m, bodies.head_position,
+                        d.facing).astype(np.float32)
     labels[:, 3] = wrap_angle(labels[:, 3])
     state = np.stack((d.pitch, d.roll), axis=1).astype(np.float32)
     out = (frames, labels, state, d.subject_ids)
     if not return_scenes:
         return out
-    scenes = [(Scene(0.0, room, spec, pose, body(spec, pose)), cam, cam_cfg, truth.euler)
-              for spec, pose, cam, truth in zip(specs, poses, cams, truths)]
+    scenes = [(Scene(0.0, room, spec, pose, body(spec, pose)), cam, cam_cfg, e)
+              for spec, pose, cam, e in zip(specs, poses, cams, euler)]
     return (*out, scenes)
 
 

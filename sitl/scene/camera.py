@@ -115,15 +115,33 @@ def camera_pose(drone_position: Vec3, drone_quaternion: Quat,
     """The camera's pose in world for a drone at `drone_position` (world, m) with attitude
     `drone_quaternion` (w, x, y, z; body → world)."""
     r_world_body = np.array(quat_to_matrix(drone_quaternion))
-    # Looking up by the tilt is a rotation about body +y by −tilt (positive pitch about
-    # +y puts x down, REP-103).
-    t = math.radians(-config.mount_tilt_deg)
-    r_tilt = np.array([[math.cos(t), 0.0, math.sin(t)],
-                       [0.0, 1.0, 0.0],
-                       [-math.sin(t), 0.0, math.cos(t)]])
     position = np.asarray(drone_position, float) + r_world_body @ np.asarray(
         config.mount_position_m, float)
-    return CameraPose(position, r_world_body @ r_tilt @ _BODY_FROM_OPTICAL)
+    return CameraPose(position, r_world_body @ _mount_tilt(config) @ _BODY_FROM_OPTICAL)
+
+
+def camera_poses(drone_positions: np.ndarray, drone_quaternions: np.ndarray,
+                 config: CameraConfig = DEFAULT_CAMERA) -> list[CameraPose]:
+    """`camera_pose` of n drones (positions (n, 3), quaternions (n, 4)) at once: the same
+    products, stacked (numpy's matmul makes each one as for a single matrix), so the same
+    poses bit for bit (tests/sitl/test_render.py)."""
+    w, x, y, z = np.asarray(drone_quaternions, float).T
+    # quat_to_matrix's arithmetic, element by element over the arrays: (3, 3, n) → (n, 3, 3).
+    r_world_body = np.ascontiguousarray(np.moveaxis(np.array(quat_to_matrix((w, x, y, z))),
+                                                    2, 0))
+    positions = np.asarray(drone_positions, float) + r_world_body @ np.asarray(
+        config.mount_position_m, float)
+    rotations = r_world_body @ _mount_tilt(config) @ _BODY_FROM_OPTICAL
+    return [CameraPose(p, r) for p, r in zip(positions, rotations)]
+
+
+def _mount_tilt(config: CameraConfig) -> np.ndarray:
+    """Looking up by the tilt is a rotation about body +y by −tilt (positive pitch about
+    +y puts x down, REP-103)."""
+    t = math.radians(-config.mount_tilt_deg)
+    return np.array([[math.cos(t), 0.0, math.sin(t)],
+                     [0.0, 1.0, 0.0],
+                     [-math.sin(t), 0.0, math.cos(t)]])
 
 
 def to_optical(points_world: np.ndarray, pose: CameraPose) -> np.ndarray:

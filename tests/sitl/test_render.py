@@ -12,7 +12,14 @@ from bench.render import follow_view
 from sitl.config import ConfigError, from_dict
 from sitl.rotation import quat_from_euler
 from sitl.scene.behaviour import builtin_behaviour
-from sitl.scene.camera import CameraConfig, CameraModel, camera_pose, project, window
+from sitl.scene.camera import (
+    CameraConfig,
+    CameraModel,
+    camera_pose,
+    camera_poses,
+    project,
+    window,
+)
 from sitl.scene.render import grey, render, surface_pattern
 from sitl.scene.room import Room, SurfaceLook
 from sitl.scene.snapshot import Scene, scene_at
@@ -440,3 +447,17 @@ def test_camera_config_overrides_by_field_name():
         from_dict(CameraConfig, {"mount_tilt": 5})
     with pytest.raises(ConfigError):
         from_dict(CameraConfig, {"vignetting": 1.5})
+
+
+@pytest.mark.parametrize("cfg", [CameraConfig(), CameraConfig(mount_tilt_deg=7.5),
+                                 CameraConfig(mount_tilt_deg=-20.0,
+                                              mount_position_m=(0.031, -0.004, 0.013))])
+def test_camera_poses_are_camera_pose_bit_for_bit(cfg):
+    rng = np.random.default_rng(0)
+    euler = rng.uniform(-1.0, 1.0, (300, 3)) * (0.2, 0.4, 3.2)
+    quats = np.array([quat_from_euler(*e) for e in euler.tolist()] + [LEVEL])
+    positions = rng.uniform(-7.0, 7.0, (len(quats), 3))
+    for pose, p, q in zip(camera_poses(positions, quats, cfg), positions, quats):
+        ref = camera_pose(tuple(p), tuple(q), cfg)
+        assert pose.position.tobytes() == ref.position.tobytes()
+        assert pose.rotation.tobytes() == ref.rotation.tobytes()
