@@ -230,15 +230,15 @@ def generate_chunk(seed: int, index: int, n: int, config: CameraConfig = DEFAULT
                                                    d.posture.tolist())]
     bodies = pose_bodies(specs, poses)
     sensor = CameraModel(cam_cfg)
-    noise = sensor.draw_noise(rng, n)   # the rng's last use: as n captures would draw it
-    # One image at a time, drawn, brightened and exposed while it is in the cache.
+    # One image at a time, drawn, brightened and captured (its read noise drawn from rng)
+    # while it and its noise are in the cache.
     image = np.empty((cam_cfg.height_px, cam_cfg.width_px), np.float32)
     frames = np.empty((n, *image.shape), np.uint8)
     for i, cam in enumerate(cams):
         image.fill(0.0)
         draw_into(image, room, bodies.draw(i), cam, cam_cfg)
         image *= d.brightness[i]
-        sensor.expose_into(image, noise[i], frames[i])
+        frames[i] = sensor.capture(image, rng)
     # Labels: the head in the rendered drone's base frame (`sitl.scene.target.base_pose`).
     labels = base_poses(drone, quats, d.yaw, cam_cfg.mount_position_m, bodies.head_position,
                         d.facing).astype(np.float32)

@@ -201,33 +201,22 @@ class CameraModel:
 
     def capture(self, image_linear: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """The uint8 frame (height × width) for a linear image of the same size (left
-        unchanged); the read noise is drawn from `rng` (`draw_noise`)."""
-        image = self._image(image_linear)
-        frame = np.empty(image.shape, np.uint8)
-        self.expose_into(image, self.draw_noise(rng, 1)[0], frame)
-        return frame
-
-    def draw_noise(self, rng: np.random.Generator, n: int) -> np.ndarray:
-        """The read noise of n frames as `capture` draws it from `rng`, frame after frame:
-        16-bit indices into the noise table (n × pixels uint16; n × 0 without read noise),
-        four from each 64-bit word of ``rng.bit_generator.random_raw`` (low bits first),
-        one per pixel in row-major order."""
-        if not len(self._noise_table):
-            return np.empty((n, 0), np.uint16)
-        pixels = self.config.height_px * self.config.width_px
-        words = -(-pixels // 4)
-        return rng.bit_generator.random_raw(n * words).view(np.uint16).reshape(n, 4 * words)[
-            :, :pixels]
-
-    def expose_into(self, image_linear: np.ndarray, noise_index: np.ndarray,
-                    frame: np.ndarray) -> None:
-        """`capture` with the read noise given (a row of `draw_noise`): the uint8 frame of a
-        linear image (left unchanged) into `frame` (height × width, C-contiguous)."""
-        img = self._image(image_linear)
+        unchanged); the read noise is drawn from `rng`: 16-bit indices into the noise
+        table, four from each 64-bit word of ``rng.bit_generator.random_raw`` (low bits
+        first), one per pixel in row-major order."""
+        c = self.config
+        if image_linear.shape != (c.height_px, c.width_px):
+            raise ValueError(f"image must be {c.height_px}×{c.width_px}, "
+                             f"got {image_linear.shape}")
+        img = np.ascontiguousarray(image_linear, np.float32)
+        pixels = img.size
+        noise_index = (rng.bit_generator.random_raw(-(-pixels // 4)).view(np.uint16)[:pixels]
+                       if len(self._noise_table) else _NO_NOISE)
+        frame = np.empty(img.shape, np.uint8)
         if self._motion_kernel is None:
             sensor.capture(img, self._blur_taps, self._grey_per_radiance, noise_index,
                            self._noise_table, self._gain, frame)
-            return
+            return frame
         blurred = np.empty_like(img)
         if len(self._blur_taps) > 1:
             sensor.blur(img, self._blur_taps, blurred)
@@ -238,15 +227,10 @@ class CameraModel:
         streaked = cv2.filter2D(blurred, -1, self._motion_kernel, borderType=cv2.BORDER_REPLICATE)
         sensor.expose(streaked, self._grey_per_radiance, noise_index, self._noise_table,
                       self._gain, frame)
-
-    def _image(self, image_linear: np.ndarray) -> np.ndarray:
-        c = self.config
-        if image_linear.shape != (c.height_px, c.width_px):
-            raise ValueError(f"image must be {c.height_px}×{c.width_px}, "
-                             f"got {image_linear.shape}")
-        return np.ascontiguousarray(image_linear, np.float32)
+        return frame
 
 
+_NO_NOISE = np.empty(0, np.uint16)
 
 
 def _gaussian_taps(sigma_px: float) -> np.ndarray:

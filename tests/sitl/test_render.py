@@ -398,23 +398,6 @@ def test_capture_leaves_its_input_alone_and_takes_float64_as_float32(cfg):
         assert np.array_equal(other, img)
 
 
-@pytest.mark.parametrize("cfg", [CameraConfig(), CameraConfig(read_noise_grey=0.0),
-                                 CameraConfig(motion_blur_px=2.0)])
-def test_noise_drawn_at_once_exposes_as_capture_of_each_in_turn(cfg):
-    img = render(*follow_view(2.0))
-    images = [img, 0.5 * img, img[::-1].copy()]
-    cam = CameraModel(cfg)
-    rng = np.random.default_rng(4)
-    expected = [cam.capture(image, rng) for image in images]
-    at_once = np.random.default_rng(4)
-    noise = cam.draw_noise(at_once, len(images))
-    assert at_once.random() == rng.random()     # the generator left where captures leave it
-    for image, noise_index, frame in zip(images, noise, expected):
-        out = np.zeros_like(frame)
-        cam.expose_into(image, noise_index, out)
-        assert np.array_equal(out, frame)
-
-
 def test_motion_blur_smears_along_its_direction():
     edge = np.zeros((160, 160), np.float32)
     edge[:, 80:] = 1.0
