@@ -59,7 +59,6 @@ from sitl.scene.camera import DEFAULT_CAMERA, CameraConfig, CameraModel, camera_
 from sitl.scene.body_batch import head_heights, pose_bodies
 from sitl.scene.render import draw_into, warm_up
 from sitl.scene.room import Room
-from sitl.scene.snapshot import Scene
 from sitl.scene.subject import SubjectPose, SubjectSpec, body
 from sitl.scene.target import base_poses
 
@@ -247,6 +246,8 @@ def generate_chunk(seed: int, index: int, n: int, config: CameraConfig = DEFAULT
     out = (frames, labels, state, d.subject_ids)
     if not return_scenes:
         return out
+    from sitl.scene.snapshot import Scene   # only here: see sitl.scene.render's imports
+
     scenes = [(Scene(0.0, room, spec, pose, body(spec, pose)), cam, cam_cfg, e)
               for spec, pose, cam, e in zip(specs, poses, cams, euler)]
     return (*out, scenes)

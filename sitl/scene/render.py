@@ -50,7 +50,7 @@ import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Generic, TypeVar
+from typing import TYPE_CHECKING, Generic, TypeVar
 
 import cv2
 import numpy as np
@@ -66,8 +66,12 @@ from sitl.scene.kernels import body as body_kernel
 from sitl.scene.kernels import room as room_kernel
 from sitl.scene.kernels.body import LUMA
 from sitl.scene.room import Room, SurfaceLook
-from sitl.scene.snapshot import Scene
 from sitl.scene.subject import RGB, Body, SubjectPose, body, builtin_subject
+
+if TYPE_CHECKING:
+    # Not at run time: the dataset generator renders without scenes (and the snapshot
+    # module's imports, the behaviours and Foxglove's schemas, cost ~15 ms).
+    from sitl.scene.snapshot import Scene
 
 TEXELS_PER_M = 32.0      # room texture resolution: ≈ 2 px per texel at the closest floor
                          # point in view (1.2 m ahead of a camera 1 m up), ≈ 1 at 3 m
@@ -253,6 +257,8 @@ def warm_up(motion_blur: bool = True) -> None:
     (`sitl.scene.kernels.jit`): call it before forking workers, so that each does not
     compile or load them again. `motion_blur` False leaves out the two kernels that only a
     camera with motion blur runs (~25 ms to load)."""
+    from sitl.scene.snapshot import Scene
+
     spec = builtin_subject(2)
     pose = SubjectPose(6.0, 0.0, math.pi, 0.0)
     scene = Scene(0.0, Room(), spec, pose, body(spec, pose))
