@@ -120,7 +120,7 @@ def _pattern(look: SurfaceLook, size_u_m: float, size_v_m: float) -> np.ndarray:
         fv = v_m / s + rng.uniform()
         iu, iv = np.floor(fu).astype(int), np.floor(fv).astype(int)
         shade = rng.uniform(-0.3, 0.3, (iv[-1] - iv[0] + 1, iu[-1] - iu[0] + 1))
-        pattern = shade[(iv - iv[0])[:, None], (iu - iu[0])[None, :]]
+        pattern = shade.take(iv - iv[0], axis=0).take(iu - iu[0], axis=1)
         pattern *= c
     else:  # stripes: bands of width `s` across u, alternately c·g lighter and darker
         band = np.floor(u_m / s + rng.uniform()).astype(int) % 2
@@ -128,9 +128,9 @@ def _pattern(look: SurfaceLook, size_u_m: float, size_v_m: float) -> np.ndarray:
         return np.broadcast_to(row, (h, w)).copy()
     pattern += 1.0
     pattern *= g
-    if look.texture == "tiles":
-        grout = ((fv % 1.0) < _GROUT)[:, None] | ((fu % 1.0) < _GROUT)[None, :]
-        pattern[grout] = g * (1.0 - c)
+    if look.texture == "tiles":   # grout: the rows, then the columns, of the lines
+        pattern[(fv % 1.0) < _GROUT, :] = g * (1.0 - c)
+        pattern[:, (fu % 1.0) < _GROUT] = g * (1.0 - c)
     return np.clip(pattern, 0.0, 1.0, out=pattern).astype(np.float32)
 
 
