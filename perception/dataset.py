@@ -55,8 +55,8 @@ import numpy as np
 
 from perception.data import DatasetWriter, wrap_angle
 from sitl.rotation import quat_from_euler
-from sitl.scene.camera import DEFAULT_CAMERA, CameraConfig, CameraModel, camera_poses
 from sitl.scene.body_batch import head_heights, pose_bodies
+from sitl.scene.camera import DEFAULT_CAMERA, CameraConfig, CameraModel, camera_poses
 from sitl.scene.render import draw_into, warm_up
 from sitl.scene.room import Room
 from sitl.scene.subject import SubjectPose, SubjectSpec, body
@@ -90,7 +90,6 @@ P_STANDING, P_KNEELING = 0.3, 0.2
 ROOM_SIZE_M = (8.0, 15.0)
 ROOM_HEIGHT_M = (2.5, 3.5)
 WALL_MARGIN_M = 0.5
-
 
 
 def _colour(rng: np.random.Generator, lo: float = 0.05, hi: float = 0.95):
