@@ -34,8 +34,14 @@ Sampling (per sample unless noted; all from numpy Generators seeded by ``seed``)
 Determinism: chunk k draws from ``SeedSequence(seed, spawn_key=(k,))``, so the data depend
 on the seed and ``n`` only, never on the worker count.
 
-Labels: ``sitl.oracle.base_pose`` of the head at render time, from a ``DroneTruth`` of the
-rendered attitude and the camera config's mount offset.
+Labels: ``sitl.scene.target.base_pose`` of the head at render time (``base_poses``: the
+same arithmetic for a chunk at once), for the rendered attitude and the camera config's
+mount offset.
+
+Speed: a chunk's bodies, camera poses and labels are computed for all its samples
+together (numpy, operation for operation the one-sample functions' arithmetic:
+tests/perception/test_dataset_reference.py), so that per frame only the three kernels
+(room, body, sensor) run.
 """
 
 from __future__ import annotations
@@ -49,13 +55,12 @@ import numpy as np
 
 from perception.data import DatasetWriter, wrap_angle
 from sitl.rotation import quat_from_euler
-from sitl.scene.camera import DEFAULT_CAMERA, CameraConfig, CameraModel, camera_pose
-from sitl.scene.render import render, warm_up
+from sitl.scene.body_batch import head_heights, pose_bodies
+from sitl.scene.camera import DEFAULT_CAMERA, CameraConfig, CameraModel, camera_poses
+from sitl.scene.render import draw_into, warm_up
 from sitl.scene.room import Room
-from sitl.scene.snapshot import Scene
-from sitl.scene.subject import SubjectPose, SubjectSpec, body, head_pose
-from sitl.scene.target import base_pose
-from sitl.truth import DroneTruth
+from sitl.scene.subject import SubjectPose, SubjectSpec, body
+from sitl.scene.target import base_poses
 
 # 2: the subject's face and shirt front differ from the back, forearms forward; the
 # envelope-weighted sampling above. 3: the envelope's drone height from the head's angle
@@ -85,8 +90,6 @@ P_STANDING, P_KNEELING = 0.3, 0.2
 ROOM_SIZE_M = (8.0, 15.0)
 ROOM_HEIGHT_M = (2.5, 3.5)
 WALL_MARGIN_M = 0.5
-
-_ZERO3 = (0.0, 0.0, 0.0)
 
 
 def _colour(rng: np.random.Generator, lo: float = 0.05, hi: float = 0.95):
@@ -146,8 +149,7 @@ def _draw_samples(rng: np.random.Generator, first: int, n: int, cam_cfg: CameraC
     kind = rng.random(n)
     posture = np.where(kind < P_STANDING, 0.0,
                        np.where(kind < P_STANDING + P_KNEELING, 1.0, rng.random(n)))
-    head_z = np.array([head_pose(SUBJECTS[s], SubjectPose(0.0, 0.0, 0.0, float(p)))[0][2]
-                       for s, p in zip(subject_ids.tolist(), posture.tolist())])
+    head_z = head_heights([SUBJECTS[s] for s in subject_ids.tolist()], posture.tolist())
     envelope = rng.random(n) < P_ENVELOPE
     dist = np.where(envelope, rng.uniform(*ENVELOPE_DISTANCE_M, n), rng.uniform(*DISTANCE_M, n))
     half = _hfov_half(cam_cfg) + BEARING_MARGIN_RAD
@@ -175,14 +177,8 @@ def _draw_samples(rng: np.random.Generator, first: int, n: int, cam_cfg: CameraC
                   brightness)
 
 
-def generate_chunk(seed: int, index: int, n: int, config: CameraConfig = DEFAULT_CAMERA,
-                   return_scenes: bool = False):
-    """Samples ``index*CHUNK .. index*CHUNK + n`` of the dataset for `seed`: frames (uint8
-    n x H x W), labels (float32 n x 4), state (float32 n x 2: pitch, roll), subject
-    (int16 n). With `return_scenes`, also a list of (Scene, CameraPose, CameraConfig,
-    (roll, pitch, yaw)) as rendered."""
-    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index,)))
-    # Per chunk: room geometry and look, camera sensor.
+def _chunk_look(rng: np.random.Generator, config: CameraConfig) -> tuple[Room, CameraConfig]:
+    """A chunk's room (geometry, look, lighting) and camera sensor, drawn from `rng`."""
     sx, sy = rng.uniform(*ROOM_SIZE_M, 2)
     room = Room(size_x_m=float(sx), size_y_m=float(sy),
                 height_m=float(rng.uniform(*ROOM_HEIGHT_M)),
@@ -191,47 +187,69 @@ def generate_chunk(seed: int, index: int, n: int, config: CameraConfig = DEFAULT
                       gain=float(rng.uniform(0.8, 1.25)),
                       read_noise_grey=float(rng.uniform(1.0, 4.0)),
                       blur_sigma_px=float(rng.uniform(0.3, 0.8)))
-    sensor = CameraModel(cam_cfg)
-    mount = cam_cfg.mount_position_m
-    # Per sample, vectorised draws.
-    d = _draw_samples(rng, index * CHUNK, n, cam_cfg)
-    lo_x, lo_y = room.origin_x_m + WALL_MARGIN_M, room.origin_y_m + WALL_MARGIN_M
-    span_x, span_y = sx - 2 * WALL_MARGIN_M, sy - 2 * WALL_MARGIN_M
+    return room, cam_cfg
 
-    frames = np.empty((n, cam_cfg.height_px, cam_cfg.width_px), np.uint8)
-    labels = np.empty((n, 4), np.float32)
-    scenes = []
-    for i in range(n):
-        q = quat_from_euler(float(d.roll[i]), float(d.pitch[i]), float(d.yaw[i]))
-        # Camera-to-head horizontal offset; the camera is ~3 cm from the drone's centre,
-        # so place the drone, then the subject relative to the camera.
-        dx, dy = d.dist[i] * math.cos(d.bearing[i]), d.dist[i] * math.sin(d.bearing[i])
-        # Box holding both (camera ≈ drone within mount size): drone x in a range that
-        # keeps drone and subject inside the margins.
-        x_min = lo_x + max(0.0, -dx) + 0.05
-        y_min = lo_y + max(0.0, -dy) + 0.05
-        x_span = max(0.0, span_x - abs(dx) - 0.1)
-        y_span = max(0.0, span_y - abs(dy) - 0.1)
-        drone = (x_min + d.place[i, 0] * x_span, y_min + d.place[i, 1] * y_span, float(d.height[i]))
-        cam = camera_pose(drone, q, cam_cfg)
-        spec = SUBJECTS[d.subject_ids[i]]
-        pose = SubjectPose(float(cam.position[0] + dx), float(cam.position[1] + dy),
-                           float(d.facing[i]), float(d.posture[i]))
-        b = body(spec, pose)
-        scene = Scene(0.0, room, spec, pose, b)
-        image = render(scene, cam, cam_cfg)
+
+def _drone_positions(d: _Draws, room: Room) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Drone positions (n x 3, world, m) and the camera-to-head horizontal offsets dx, dy
+    (n each, m). The camera is ~3 cm from the drone's centre, so the drone is placed in
+    the box that keeps both it and the subject (offset from the camera) inside the wall
+    margins (camera ≈ drone within the mount's size)."""
+    dx = d.dist * np.array([math.cos(b) for b in d.bearing.tolist()])
+    dy = d.dist * np.array([math.sin(b) for b in d.bearing.tolist()])
+    lo_x, lo_y = room.origin_x_m + WALL_MARGIN_M, room.origin_y_m + WALL_MARGIN_M
+    span_x, span_y = room.size_x_m - 2 * WALL_MARGIN_M, room.size_y_m - 2 * WALL_MARGIN_M
+    x_min = lo_x + np.maximum(0.0, -dx) + 0.05
+    y_min = lo_y + np.maximum(0.0, -dy) + 0.05
+    x_span = np.maximum(0.0, span_x - np.abs(dx) - 0.1)
+    y_span = np.maximum(0.0, span_y - np.abs(dy) - 0.1)
+    drone = np.column_stack((x_min + d.place[:, 0] * x_span, y_min + d.place[:, 1] * y_span,
+                             d.height))
+    return drone, dx, dy
+
+
+def generate_chunk(seed: int, index: int, n: int, config: CameraConfig = DEFAULT_CAMERA,
+                   return_scenes: bool = False):
+    """Samples ``index*CHUNK .. index*CHUNK + n`` of the dataset for `seed`: frames (uint8
+    n x H x W), labels (float32 n x 4), state (float32 n x 2: pitch, roll), subject
+    (int16 n). With `return_scenes`, also a list of (Scene, CameraPose, CameraConfig,
+    (roll, pitch, yaw)) as rendered."""
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(index,)))
+    room, cam_cfg = _chunk_look(rng, config)
+    d = _draw_samples(rng, index * CHUNK, n, cam_cfg)
+    drone, dx, dy = _drone_positions(d, room)
+    euler = list(zip(d.roll.tolist(), d.pitch.tolist(), d.yaw.tolist()))
+    quats = np.array([quat_from_euler(*e) for e in euler])
+    cams = camera_poses(drone, quats, cam_cfg)
+    specs = [SUBJECTS[s] for s in d.subject_ids.tolist()]
+    poses = [SubjectPose(float(cam.position[0] + x), float(cam.position[1] + y), facing,
+                         posture)
+             for cam, x, y, facing, posture in zip(cams, dx, dy, d.facing.tolist(),
+                                                   d.posture.tolist())]
+    bodies = pose_bodies(specs, poses)
+    sensor = CameraModel(cam_cfg)
+    # One image at a time, drawn, brightened and captured (its read noise drawn from rng)
+    # while it and its noise are in the cache.
+    image = np.empty((cam_cfg.height_px, cam_cfg.width_px), np.float32)
+    frames = np.empty((n, *image.shape), np.uint8)
+    for i, cam in enumerate(cams):
+        image.fill(0.0)
+        draw_into(image, room, bodies.draw(i), cam, cam_cfg)
         image *= d.brightness[i]
         frames[i] = sensor.capture(image, rng)
-        truth = DroneTruth(0, drone, _ZERO3, q, (float(d.roll[i]), float(d.pitch[i]),
-                                                 float(d.yaw[i])),
-                           _ZERO3, (0.0, 0.0, 9.81), (0.0, 0.0, 0.0, 0.0), False)
-        labels[i] = base_pose(truth, mount, b.head_position, b.head_yaw)
-        if return_scenes:
-            scenes.append((scene, cam, cam_cfg, truth.euler))
+    # Labels: the head in the rendered drone's base frame (`sitl.scene.target.base_pose`).
+    labels = base_poses(drone, quats, d.yaw, cam_cfg.mount_position_m, bodies.head_position,
+                        d.facing).astype(np.float32)
     labels[:, 3] = wrap_angle(labels[:, 3])
     state = np.stack((d.pitch, d.roll), axis=1).astype(np.float32)
     out = (frames, labels, state, d.subject_ids)
-    return (*out, scenes) if return_scenes else out
+    if not return_scenes:
+        return out
+    from sitl.scene.snapshot import Scene   # only here: see sitl.scene.render's imports
+
+    scenes = [(Scene(0.0, room, spec, pose, body(spec, pose)), cam, cam_cfg, e)
+              for spec, pose, cam, e in zip(specs, poses, cams, euler)]
+    return (*out, scenes)
 
 
 def _init_worker() -> None:
@@ -303,14 +321,17 @@ def generate(out: str | os.PathLike, n: int, seed: int, workers: int = 1,
     if n < N_SUBJECTS:
         raise ValueError(f"n must be >= {N_SUBJECTS} (one sample per subject at least)")
     writer = DatasetWriter(Path(out), seed=seed, data_version=DATA_VERSION, meta=meta(),
-                           test_subjects=TEST_SUBJECTS)
+                           test_subjects=TEST_SUBJECTS, n_samples=n)
     bar = None
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=n, unit="sample", desc="dataset", smoothing=0.1)
     items = _chunks(n, seed)
-    # Compile or load the renderer's kernels here, once: forked workers inherit them.
-    warm_up()
+    if workers > 1:
+        # Compile or load the renderer's kernels here, once: forked workers inherit them.
+        # (One worker loads them at its first frame, at the same cost.) The dataset's
+        # camera has no motion blur.
+        warm_up(motion_blur=False)
     import cv2
     threads = cv2.getNumThreads()
     try:

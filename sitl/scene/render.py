@@ -50,7 +50,7 @@ import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Generic, TypeVar
+from typing import TYPE_CHECKING, Generic, TypeVar
 
 import cv2
 import numpy as np
@@ -66,8 +66,12 @@ from sitl.scene.kernels import body as body_kernel
 from sitl.scene.kernels import room as room_kernel
 from sitl.scene.kernels.body import LUMA
 from sitl.scene.room import Room, SurfaceLook
-from sitl.scene.snapshot import Scene
 from sitl.scene.subject import RGB, Body, SubjectPose, body, builtin_subject
+
+if TYPE_CHECKING:
+    # Not at run time: the dataset generator renders without scenes (and the snapshot
+    # module's imports, the behaviours and Foxglove's schemas, cost ~15 ms).
+    from sitl.scene.snapshot import Scene
 
 TEXELS_PER_M = 32.0      # room texture resolution: ≈ 2 px per texel at the closest floor
                          # point in view (1.2 m ahead of a camera 1 m up), ≈ 1 at 3 m
@@ -95,15 +99,20 @@ def _pattern(look: SurfaceLook, size_u_m: float, size_v_m: float) -> np.ndarray:
     u_m = (np.arange(w) + 0.5) / TEXELS_PER_M
     v_m = (np.arange(h) + 0.5) / TEXELS_PER_M
     g, c, s = look.grey, look.texture_contrast, look.texture_scale_m
+    # Each pattern is g·(1 + c·x) of a per-texel x, clipped to 0..1; the arithmetic runs in
+    # place, in the order the expression gives it (so, bit for bit, the same texels): the
+    # dataset generator makes six of these for every 64 frames.
     if look.texture == "flat":
-        pattern = np.full((h, w), g)
-    elif look.texture == "noise":
+        return np.full((h, w), np.clip(g, 0.0, 1.0), np.float32)
+    if look.texture == "noise":
         # Smooth noise of feature size `s`: white noise on an s-spaced grid, upsampled
         # bicubically (per texel when s is below the texel size), std c·g.
         gw, gh = min(w, math.ceil(size_u_m / s) + 1), min(h, math.ceil(size_v_m / s) + 1)
         n = cv2.resize(rng.standard_normal((gh, gw)).astype(np.float32), (w, h),
                        interpolation=cv2.INTER_CUBIC).astype(float)
-        pattern = g * (1.0 + c * (n - n.mean()) / max(n.std(), 1e-9))
+        pattern = n - n.mean()
+        pattern *= c
+        pattern /= max(n.std(), 1e-9)
     elif look.texture == "tiles":
         # Square tiles of side `s` at a random phase, each a little lighter or darker,
         # with grout lines c·g darker than the mean.
@@ -111,13 +120,18 @@ def _pattern(look: SurfaceLook, size_u_m: float, size_v_m: float) -> np.ndarray:
         fv = v_m / s + rng.uniform()
         iu, iv = np.floor(fu).astype(int), np.floor(fv).astype(int)
         shade = rng.uniform(-0.3, 0.3, (iv[-1] - iv[0] + 1, iu[-1] - iu[0] + 1))
-        pattern = g * (1.0 + c * shade[(iv - iv[0])[:, None], (iu - iu[0])[None, :]])
-        grout = ((fv % 1.0) < _GROUT)[:, None] | ((fu % 1.0) < _GROUT)[None, :]
-        pattern[grout] = g * (1.0 - c)
+        pattern = shade.take(iv - iv[0], axis=0).take(iu - iu[0], axis=1)
+        pattern *= c
     else:  # stripes: bands of width `s` across u, alternately c·g lighter and darker
         band = np.floor(u_m / s + rng.uniform()).astype(int) % 2
-        pattern = np.broadcast_to(g * (1.0 + c * (2.0 * band - 1.0)), (h, w))
-    return np.clip(pattern, 0.0, 1.0).astype(np.float32)
+        row = np.clip(g * (1.0 + c * (2.0 * band - 1.0)), 0.0, 1.0).astype(np.float32)
+        return np.broadcast_to(row, (h, w)).copy()
+    pattern += 1.0
+    pattern *= g
+    if look.texture == "tiles":   # grout: the rows, then the columns, of the lines
+        pattern[(fv % 1.0) < _GROUT, :] = g * (1.0 - c)
+        pattern[:, (fu % 1.0) < _GROUT] = g * (1.0 - c)
+    return np.clip(pattern, 0.0, 1.0, out=pattern).astype(np.float32)
 
 
 @dataclass(frozen=True, slots=True)
@@ -138,21 +152,25 @@ class _RoomDraw:
 
 @functools.lru_cache(maxsize=32)
 def _room(room: Room) -> _RoomDraw:
-    corners, textures, bases = [], [], []
+    corners, patterns, shades, bases = [], [], [], []
     for s in room.surfaces():
         p0, eu, ev = np.array(s.corner), np.array(s.edge_u), np.array(s.edge_v)
         size_u, size_v = float(np.linalg.norm(eu)), float(np.linalg.norm(ev))
         cos_light = float(np.dot(s.normal, room.light_direction))
-        texture = _pattern(s.look, size_u, size_v) * np.float32(_shade(room, cos_light))
-        h, w = texture.shape
+        patterns.append(_pattern(s.look, size_u, size_v))
+        shades.append(np.float32(_shade(room, cos_light)))
+        h, w = patterns[-1].shape
         # Texel (s, t) has its centre at p0 + (s + ½)·eu/w + (t + ½)·ev/h (pixel centres
         # at integers).
         bases.append(np.column_stack((eu / w, ev / h, p0 + 0.5 * (eu / w + ev / h))))
         corners.append((p0, p0 + eu, p0 + eu + ev, p0 + ev))
-        textures.append(texture.astype(np.float32))
-    sizes = [t.size for t in textures]
-    return _RoomDraw(np.array(corners), np.concatenate([t.ravel() for t in textures]),
-                     np.cumsum([0] + sizes[:-1]), np.array([t.shape for t in textures]),
+    # The shaded textures, each written once, straight into the flat array the kernel reads.
+    sizes = [p.size for p in patterns]
+    starts = np.cumsum([0] + sizes[:-1])
+    textures = np.empty(sum(sizes), np.float32)
+    for pattern, shade, start in zip(patterns, shades, starts):
+        np.multiply(pattern, shade, out=textures[start:start + pattern.size].reshape(pattern.shape))
+    return _RoomDraw(np.array(corners), textures, starts, np.array([p.shape for p in patterns]),
                      np.array(bases), np.array(room.light_direction, float),
                      np.array((room.light_gain, room.ambient)))
 
@@ -187,18 +205,19 @@ _room_draw = _ByIdentity(_room)
 
 
 @dataclass(frozen=True, slots=True)
-class _BodyDraw:
-    """A body as `sitl.scene.kernels.body.draw_body` takes it (world, m): capsules (n, 11:
-    end a, end b, radius at a, at b, RGB), ellipsoids (N, 13: centre, semi-axes,
-    orientation quaternion, RGB), boxes (M, 13: centre, edge lengths, orientation, RGB)."""
+class BodyDraw:
+    """A body as `sitl.scene.kernels.body.draw_body` takes it (world, m; C-contiguous
+    float64): capsules (n, 11: end a, end b, radius at a, at b, RGB), ellipsoids (N, 13:
+    centre, semi-axes, orientation quaternion, RGB), boxes (M, 13: centre, edge lengths,
+    orientation, RGB)."""
 
     capsules: np.ndarray
     ellipsoids: np.ndarray
     boxes: np.ndarray
 
 
-def _prepare_body(b: Body) -> _BodyDraw:
-    return _BodyDraw(
+def _prepare_body(b: Body) -> BodyDraw:
+    return BodyDraw(
         np.array([(*k.a, *k.b, k.radius_a, k.radius_b, *k.rgb) for k in b.capsules],
                  float).reshape(-1, 11),
         np.array([(*e.centre, *e.radii, *e.orientation, *e.rgb) for e in b.ellipsoids],
@@ -214,25 +233,37 @@ def render(scene: Scene, pose: CameraPose, config: CameraConfig = DEFAULT_CAMERA
     """Linear grey image (float32, height × width of `config`) of `scene` seen from a
     camera at `pose` (world; from `camera_pose`), which must lie inside the room."""
     out = np.zeros((config.height_px, config.width_px), np.float32)
-    room, b = _room_draw(scene.room), _body_draw(scene.body)
-    cam = np.ascontiguousarray(pose.position, float)
-    rot = np.ascontiguousarray(pose.rotation, float)
-    f, cx, cy = float(config.focal_px), float(config.cx_px), float(config.cy_px)
-    room_kernel.draw_room(out, room.corners, room.textures, room.starts, room.shapes,
-                          room.bases, cam, rot, f, cx, cy)
-    body_kernel.draw_body(out, b.capsules, b.ellipsoids, b.boxes, room.light_direction,
-                          room.light, cam, rot, f, cx, cy)
+    draw_into(out, scene.room, _body_draw(scene.body), pose, config)
     return out
 
 
-def warm_up() -> None:
+def draw_into(out: np.ndarray, room: Room, b: BodyDraw, pose: CameraPose,
+              config: CameraConfig = DEFAULT_CAMERA) -> None:
+    """`render` of the room and a body already in the kernel's arrays, drawn into `out`
+    (float32, height × width of `config`, C-contiguous, zeros): for callers that pose
+    many bodies at once (`sitl.scene.body_batch`) rather than one `Body` at a time."""
+    r = _room_draw(room)
+    cam = np.ascontiguousarray(pose.position, float)
+    rot = np.ascontiguousarray(pose.rotation, float)
+    f, cx, cy = float(config.focal_px), float(config.cx_px), float(config.cy_px)
+    room_kernel.draw_room(out, r.corners, r.textures, r.starts, r.shapes, r.bases, cam, rot,
+                          f, cx, cy)
+    body_kernel.draw_body(out, b.capsules, b.ellipsoids, b.boxes, r.light_direction, r.light,
+                          cam, rot, f, cx, cy)
+
+
+def warm_up(motion_blur: bool = True) -> None:
     """Compile the renderer's and the sensor's kernels now, or load them from the cache
     (`sitl.scene.kernels.jit`): call it before forking workers, so that each does not
-    compile or load them again."""
+    compile or load them again. `motion_blur` False leaves out the two kernels that only a
+    camera with motion blur runs (~25 ms to load)."""
+    from sitl.scene.snapshot import Scene
+
     spec = builtin_subject(2)
     pose = SubjectPose(6.0, 0.0, math.pi, 0.0)
     scene = Scene(0.0, Room(), spec, pose, body(spec, pose))
     image = render(scene, camera_pose((4.5, 0.0, 1.6), (1.0, 0.0, 0.0, 0.0)))
     rng = np.random.default_rng(0)
     CameraModel(DEFAULT_CAMERA).capture(image, rng)
-    CameraModel(CameraConfig(motion_blur_px=2.0)).capture(image, rng)
+    if motion_blur:
+        CameraModel(CameraConfig(motion_blur_px=2.0)).capture(image, rng)
