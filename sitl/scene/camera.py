@@ -21,7 +21,6 @@ import numpy as np
 
 from sitl.rotation import quat_to_matrix
 from sitl.scene.kernels import sensor
-from sitl.scene.normal import normal_quantile
 from sitl.truth import Quat, Vec3
 
 # Calibration of the AI-deck's HM01B0 at full resolution (docs/reference.md §3): fx 185.55,
@@ -251,7 +250,10 @@ def _normal_quantiles() -> np.ndarray:
     Indexed by 16 random bits they give Gaussian noise three times faster than
     `Generator.standard_normal` (which took half the capture time), with a variance within
     0.2 % of 1 and tails cut at 4.3 σ: ample for sensor noise."""
-    return normal_quantile((np.arange(1 << 16) + 0.5) / (1 << 16)).astype(np.float32)
+    # Imported here, not with the module: the flight side never draws noise.
+    from scipy.special import ndtri
+
+    return ndtri((np.arange(1 << 16) + 0.5) / (1 << 16)).astype(np.float32)
 
 
 def _line_kernel(length_px: float, angle_deg: float) -> np.ndarray | None:
