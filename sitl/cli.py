@@ -178,16 +178,16 @@ def _run_flight(args: argparse.Namespace, scenario, perception, node,
     # rejected before it flies leaves nothing behind.
     partial = out.with_name(out.name + ".partial")
     # Load (or compile) the compiled code before the first tick, while the node starts:
-    # the EKF's kernels, and the renderer's (else the first frame would keep the node
-    # waiting).
-    if scenario.flight.pilot == "flight" and scenario.flight.estimator == "kalman":
-        from flight.estimator.ekf import warm_up as warm_up_estimator
-
-        warm_up_estimator()
+    # the renderer's kernels (else the first frame would keep the node waiting; first, so
+    # that its compile notice comes at once) and the EKF's.
     if node is not None:
         from sitl.scene.render import warm_up
 
         warm_up()
+    if scenario.flight.pilot == "flight" and scenario.flight.estimator == "kalman":
+        from flight.estimator.ekf import warm_up as warm_up_estimator
+
+        warm_up_estimator()
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         world = World(scenario, partial, perception=perception, node=node)

@@ -117,16 +117,16 @@ def run_campaign(options: CampaignOptions, progress: bool = True) -> CampaignRep
                               options.camera_every)
     start_node = bool(grid.cnn_models)
     if todo:
-        # The EKF's kernels, and the camera's for a CNN (it renders only for one): compiled
-        # here, once, or loaded, so that workers started after this only load the cache and
-        # none compiles beside another.
-        from flight.estimator.ekf import warm_up as warm_up_estimator
-
-        warm_up_estimator()
+        # The camera's kernels for a CNN (it renders only for one; first, so that its compile
+        # notice comes at once) and the EKF's: compiled here, once, or loaded, so that
+        # workers started after this only load the cache and none compiles beside another.
         if start_node:
             from sitl.scene.render import warm_up
 
             warm_up()
+        from flight.estimator.ekf import warm_up as warm_up_estimator
+
+        warm_up_estimator()
     local_workers = min(options.workers or os.cpu_count() or 1, max(1, len(todo)))
     if options.executor == "ray":
         results = ray_results(todo, settings, options.workers, start_node, options.address)
