@@ -5,6 +5,7 @@ later process loads instead of compiling."""
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -104,3 +105,27 @@ def test_a_later_process_loads_the_kernels_instead_of_compiling(tmp_path):
 def test_the_cache_directory_is_named_after_the_kernel_sources():
     name = jit.cache_dir().name
     assert name == f"kernels-{jit._sources_hash()}" and len(name) == len("kernels-") + 16
+
+
+def test_a_read_only_package_caches_in_the_user_directory(monkeypatch):
+    monkeypatch.setattr(jit.numba.config, "CACHE_DIR", "")
+    monkeypatch.setattr(jit.os, "access", lambda path, mode: False)   # as a read-only install
+    assert jit._base_dir() == jit.USER_CACHE_DIR
+    monkeypatch.setattr(jit.os, "access", lambda path, mode: True)
+    assert jit._base_dir() == jit._PACKAGE_DIR / "__pycache__"
+    monkeypatch.setattr(jit.numba.config, "CACHE_DIR", "/somewhere/else")  # NUMBA_CACHE_DIR
+    assert jit._base_dir() == Path("/somewhere/else")
+
+
+def test_a_compile_prunes_older_sources_only_in_the_package_cache(tmp_path, monkeypatch):
+    in_tree = tmp_path / "__pycache__"
+    current, old, other = in_tree / "kernels-new", in_tree / "kernels-old", in_tree / "other"
+    for directory in (current, old, other):
+        directory.mkdir(parents=True)
+    shared = tmp_path / "shared"
+    (shared / "kernels-old").mkdir(parents=True)
+    monkeypatch.setattr(jit, "_IN_TREE", in_tree)
+    assert jit.prune_stale(current) == [old]
+    assert current.is_dir() and other.is_dir() and not old.exists()
+    assert jit.prune_stale(shared / "kernels-new") == []
+    assert (shared / "kernels-old").is_dir()

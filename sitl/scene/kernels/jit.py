@@ -18,7 +18,9 @@ sources, so that editing any kernel module recompiles every kernel (numba itself
 only the file of the function it compiled, and these kernels call across modules). Its
 base: ``NUMBA_CACHE_DIR`` if set; otherwise ``__pycache__`` in this package if writable;
 otherwise (a read-only install) :data:`USER_CACHE_DIR`, ``$XDG_CACHE_HOME/statefly/numba``
-(``~/.cache/statefly/numba``). Directories of older sources are left behind (a few MB each).
+(``~/.cache/statefly/numba``). When this package's own ``__pycache__`` is the base, a compile
+removes the directories of older sources beside it (a few MB each; no other checkout uses
+them); the shared bases are left alone, since another install may still use theirs.
 Only these kernels use it; other numba users in the process keep numba's defaults.
 """
 
@@ -26,6 +28,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import shutil
 import sys
 from pathlib import Path
 
@@ -58,6 +61,7 @@ def _base_dir() -> Path:
 
 
 _CACHE_DIR = _base_dir() / f"kernels-{_sources_hash()}"
+_IN_TREE = _PACKAGE_DIR / "__pycache__"
 #: Every kernel of the package, as `kernel` made it (the compile bar's total).
 _KERNELS: list = []
 
@@ -65,6 +69,17 @@ _KERNELS: list = []
 def cache_dir() -> Path:
     """Where this process keeps and looks for the compiled kernels."""
     return _CACHE_DIR
+
+
+def prune_stale(cache: Path) -> list[Path]:
+    """Remove the ``kernels-*`` directories beside ``cache`` in this package's own
+    ``__pycache__`` (older sources' code); returns what it removed. Elsewhere: nothing."""
+    if cache.parent != _IN_TREE:
+        return []
+    stale = [d for d in cache.parent.glob("kernels-*") if d.is_dir() and d != cache]
+    for directory in stale:
+        shutil.rmtree(directory, ignore_errors=True)
+    return stale
 
 
 def kernel(function):
@@ -101,6 +116,7 @@ class _CompileNotice(event.Listener):
         self.announced = True
         print(f"{__package__}: compiling the renderer's kernels (once after an install "
               f"or a change, 20-50 s; cached in {_CACHE_DIR})", file=sys.stderr, flush=True)
+        prune_stale(_CACHE_DIR)
         if sys.stderr.isatty():
             self._bar = tqdm(total=len(_KERNELS), unit="kernel", desc="compiling",
                              leave=False, file=sys.stderr)
