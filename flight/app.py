@@ -27,7 +27,7 @@ from typing import Literal
 from flight.commander import Commander, Event, FailsafeConfig, MissionPlan
 from flight.controller.cascade import CascadeController
 from flight.controller.gains import ControllerGains
-from flight.estimator.base import make_estimator
+from flight.estimator.factory import make_estimator
 from flight.follow import FollowConfig, Follower, PredictedPose, plausible
 from flight.messages import (
     Control,

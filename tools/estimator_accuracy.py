@@ -18,7 +18,8 @@ import json
 import math
 from collections.abc import Sequence
 
-from flight.estimator.base import ESTIMATORS, Estimator, make_estimator
+from flight.estimator.base import Estimator
+from flight.estimator.factory import ESTIMATORS, make_estimator
 from flight.messages import FlowReading, ImuReading, RangeReading, StateEstimate
 from sitl.clock import period_ns
 from sitl.scenario import Scenario, load_scenario

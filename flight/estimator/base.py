@@ -1,5 +1,5 @@
-"""The interface every state estimator of the STM32 app offers, and the factory that picks
-one by name (the firmware's ``estimator.c`` switch between ``kalman`` and ``complementary``).
+"""The interface every state estimator of the STM32 app offers (the factory that picks one
+by name is :mod:`flight.estimator.factory`).
 
 Call pattern of the stabilizer (rates are the firmware's, docs/design.md "Rates"):
 
@@ -17,16 +17,7 @@ firmware's stabilizer likewise waits for ``sensorsAreCalibrated``.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Mapping
-from dataclasses import fields
-from typing import Any
-
-from flight.estimator.lowpass import ImuFilterConfig
 from flight.messages import FlowReading, ImuReading, RangeReading, StateEstimate
-
-#: Names accepted by :func:`make_estimator`.
-ESTIMATORS = ("kalman", "mahony")
-
 
 class Estimator(ABC):
     """A state estimator fed with sensor readings, all in ``flight.messages`` types."""
@@ -64,35 +55,3 @@ class Estimator(ABC):
     @abstractmethod
     def diverged(self) -> bool:
         """True when the estimate left its sane bounds; the estimator resets itself."""
-
-
-def make_estimator(name: str, config: Any = None) -> Estimator:
-    """The estimator called ``name`` ("kalman" or "mahony").
-
-    ``config`` is that estimator's config dataclass (``KalmanConfig`` / ``MahonyConfig``),
-    a mapping of its field names to values (e.g. a TOML table), or None for the firmware
-    defaults.
-    """
-    # Imported here: both modules import this one for the base class.
-    from flight.estimator.ekf import KalmanConfig, KalmanEstimator
-    from flight.estimator.mahony import MahonyConfig, MahonyEstimator
-
-    classes = {"kalman": (KalmanEstimator, KalmanConfig), "mahony": (MahonyEstimator, MahonyConfig)}
-    if name not in classes:
-        raise ValueError(f"unknown estimator {name!r}; choose one of {', '.join(ESTIMATORS)}")
-    estimator_class, config_class = classes[name]
-    if config is None:
-        config = config_class()
-    elif isinstance(config, Mapping):
-        known = {f.name for f in fields(config_class)}
-        unknown = set(config) - known
-        if unknown:
-            raise ValueError(f"{name} config: unknown keys {sorted(unknown)}")
-        values = dict(config)
-        if isinstance(values.get("imu"), Mapping):  # a nested table for the IMU front end
-            values["imu"] = ImuFilterConfig(**values["imu"])
-        config = config_class(**values)
-    elif not isinstance(config, config_class):
-        raise TypeError(f"{name} config must be a {config_class.__name__} or a mapping, "
-                        f"got {type(config).__name__}")
-    return estimator_class(config)

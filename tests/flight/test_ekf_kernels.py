@@ -264,7 +264,7 @@ def test_snapshot_variances_are_those_of_the_covariance():
 _WARM_UP_AND_FLY = """
 import json
 from flight.estimator import ekf_kernels, ekf
-from flight.estimator.base import make_estimator
+from flight.estimator.factory import make_estimator
 from flight.messages import FlowReading, ImuReading, RangeReading
 ekf.warm_up()
 # A config as TOML gives it (ints), a flight on the ground then in the air.

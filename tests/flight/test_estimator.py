@@ -40,7 +40,8 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from flight.estimator.base import Estimator, make_estimator
+from flight.estimator.base import Estimator
+from flight.estimator.factory import make_estimator
 from flight.estimator.ekf import KalmanConfig, KalmanEstimator
 from flight.estimator.lowpass import (
     GyroBiasCalibration,
@@ -405,7 +406,7 @@ def test_make_estimator_by_name_and_config():
 @pytest.mark.slow
 @pytest.mark.process
 def test_flight_estimators_do_not_import_sitl():
-    code = ("import sys, flight.estimator.base, flight.estimator.ekf, flight.estimator.mahony;"
+    code = ("import sys, flight.estimator.factory;"
             "bad = [m for m in sys.modules if m == 'sitl' or m.startswith('sitl.')];"
             "sys.exit(1 if bad else 0)")
     assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
