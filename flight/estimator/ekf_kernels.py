@@ -28,16 +28,18 @@ package's ``__pycache__``, or numba's per-user cache where that is read-only), `
 diverging filter trips the supervisor's bounds instead of raising), no fastmath (IEEE
 order of operations, as the firmware's C without -ffast-math). A kernel compiles on its
 first call in a process that finds no cached code for it (after an install or an edit of
-this file: ~3 s of one core), and loads in ~0.2 s otherwise;
+this file: ~3 s of one core, said in one line on stderr), and loads in ~0.2 s otherwise;
 ``flight.estimator.ekf.warm_up`` does either for all of them up front.
 """
 
 from __future__ import annotations
 
 import math
+import sys
 
 import numba
 import numpy as np
+from numba.core import event
 
 #: physicalConstants.h GRAVITY_MAGNITUDE (m/s²), the firmware's value.
 GRAVITY = 9.81
@@ -61,6 +63,25 @@ MAX_COVARIANCE, MIN_COVARIANCE, MAX_POSITION, MAX_VELOCITY = range(4)
 
 def _kernel(function):
     return numba.njit(cache=True, error_model="numpy")(function)
+
+
+class _CompileNotice(event.Listener):
+    """One line on stderr when this process first compiles (rather than loads) one of these
+    kernels, so that the pause reads as compilation, not a hang."""
+
+    announced = False
+
+    def on_start(self, ev: event.Event) -> None:
+        if not self.announced and ev.data["dispatcher"].py_func.__module__ == __name__:
+            self.announced = True
+            print(f"{__name__}: compiling the EKF's kernels (once after an install or a "
+                  "change, ~3 s)", file=sys.stderr, flush=True)
+
+    def on_end(self, ev: event.Event) -> None:
+        pass
+
+
+event.register("numba:compile", _CompileNotice())
 
 
 # -- quaternion helpers (flight.estimator.quaternion's formulas) ----------------------------

@@ -302,3 +302,14 @@ def test_warm_up_compiles_each_kernel_once_and_a_later_process_loads_them():
     # when loaded from the cache).
     assert max(signatures.values()) == 1
     assert runs[1]["compiled"] == 0
+
+
+@pytest.mark.process
+def test_a_compile_says_so_once_and_a_load_is_silent(tmp_path):
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path), "NUMBA_CACHE_DIR": str(tmp_path)}
+    code = "from flight.estimator.ekf import warm_up; warm_up()"
+    first, second = (subprocess.run([sys.executable, "-c", code], env=env, check=True,
+                                    capture_output=True, text=True, timeout=300).stderr
+                     for _ in range(2))
+    assert first.count("compiling the EKF's kernels") == 1
+    assert "compiling" not in second
