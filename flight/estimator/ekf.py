@@ -157,7 +157,7 @@ class KalmanEstimator(Estimator):
     the compiled kernels of ``flight.estimator.ekf_kernels`` change in place, one kernel
     per firmware function; this class gates the readings and keeps the IMU samples.
     filterpy (the project's Kalman library, ``flight.follow``) is the independent
-    reference: ``tests/flight/test_estimator.py`` checks the prediction's covariance
+    reference: ``tests/flight/test_ekf_kernels.py`` checks the prediction's covariance
     against ``KalmanFilter.predict`` and the scalar updates against ``KalmanFilter.update``
     (the Joseph form) on random states.
     """

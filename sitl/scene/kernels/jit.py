@@ -39,6 +39,8 @@ from tqdm import tqdm
 USER_CACHE_DIR = (Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
                   / "statefly" / "numba")
 _PACKAGE_DIR = Path(__file__).resolve().parent
+#: The default base: this package's own __pycache__.
+_IN_TREE = _PACKAGE_DIR / "__pycache__"
 
 
 def _sources_hash() -> str:
@@ -51,17 +53,15 @@ def _sources_hash() -> str:
 def _base_dir() -> Path:
     if numba.config.CACHE_DIR:               # NUMBA_CACHE_DIR
         return Path(numba.config.CACHE_DIR)
-    in_tree = _PACKAGE_DIR / "__pycache__"
     try:
-        in_tree.mkdir(exist_ok=True)
-        writable = os.access(in_tree, os.W_OK)
+        _IN_TREE.mkdir(exist_ok=True)
+        writable = os.access(_IN_TREE, os.W_OK)
     except OSError:
         writable = False
-    return in_tree if writable else USER_CACHE_DIR
+    return _IN_TREE if writable else USER_CACHE_DIR
 
 
 _CACHE_DIR = _base_dir() / f"kernels-{_sources_hash()}"
-_IN_TREE = _PACKAGE_DIR / "__pycache__"
 #: Every kernel of the package, as `kernel` made it (the compile bar's total).
 _KERNELS: list = []
 
