@@ -30,7 +30,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from perception.channel import NodeConfig
+from perception.node.channel import NodeConfig
 from sitl.clock import Task
 from sitl.gap8 import NodeProcess
 from sitl.scenario import load_scenario

@@ -7,7 +7,7 @@ Rows:
   follow views at 1.5 m and 6 m), against the 0.25 ms target (bench.render);
 - inference, ms per frame, batch 1, one torch thread, for each shipped model (``mlp`` is
   what the node flies by default): stock eager torch (float, default settings, under
-  ``no_grad``) and the node's runtime (:mod:`perception.runtime`) float and int8, against
+  ``no_grad``) and the node's runtime (:mod:`perception.node.runtime`) float and int8, against
   the GAP8's 20.8 ms (docs/reference.md §10). Every repeat times a block of frames of each variant
   in turn, so that a busy machine slows them alike; each call includes the numpy window's
   conversion and the pose's return as Python floats;
@@ -39,10 +39,10 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from perception.model_file import load_model
-from perception.models import IMAGE_SHAPE
-from perception.runtime import load_runtime, resolve_model
-from perception.weights import SHIPPED
+from perception.node.model_file import load_model
+from perception.node.models import IMAGE_SHAPE
+from perception.node.runtime import load_runtime, resolve_model
+from perception.node.weights import SHIPPED
 
 GAP8_MS = 20.8               # docs/reference.md §10: 48 frames/s
 TRAIN_ANCHOR_IMAGES_S = 270.0    # docs/reference.md §10: batch 64 on 2 cores

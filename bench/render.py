@@ -21,22 +21,22 @@ from typing import Any
 import cv2
 import numpy as np
 
-from sitl.rotation import quat_from_euler
-from sitl.scene.camera import (
+from scene.camera import (
     DEFAULT_CAMERA,
     CameraConfig,
     CameraModel,
     CameraPose,
     camera_pose,
 )
-from sitl.scene.render import render, warm_up
-from sitl.scene.room import Room
-from sitl.scene.snapshot import Scene
-from sitl.scene.subject import SubjectPose, body, builtin_subject
+from scene.render import render, warm_up
+from scene.room import Room
+from scene.rotation import quat_from_euler
+from scene.snapshot import Scene
+from scene.subject import SubjectPose, body, builtin_subject
 
 TARGET_MS = 0.25
 GAP8_MS = 20.8          # one frame at the GAP8's 48 frames/s (docs/reference.md §10)
-SUBJECT_XY = (6.0, 0.0)  # the subject's start in the default room (sitl.scene.room)
+SUBJECT_XY = (6.0, 0.0)  # the subject's start in the default room (scene.room)
 DEFAULT_ROOM = Room()
 
 

@@ -41,7 +41,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from perception.data import WINDOW_ROWS
+from link.camera_geometry import WINDOW_ROWS
 
 
 @dataclass(frozen=True)

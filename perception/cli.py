@@ -140,7 +140,7 @@ def _fmt(value: float | None) -> str:
 
 
 def _format_eval(result: dict) -> str:
-    from perception.data import OUTPUTS
+    from link.camera_geometry import OUTPUTS
 
     header = ("subject", "n", *(f"MAE {o}" for o in OUTPUTS), *(f"R² {o}" for o in OUTPUTS))
     rows = [header]
@@ -158,7 +158,7 @@ def _format_eval(result: dict) -> str:
 
 
 def _format_envelope(m: dict) -> str:
-    from perception.data import OUTPUTS
+    from link.camera_geometry import OUTPUTS
     from perception.evaluate import ENVELOPE_DISTANCE_M
 
     lo, hi = ENVELOPE_DISTANCE_M
@@ -177,15 +177,15 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
     from perception.data import open_dataset
     from perception.evaluate import evaluate
-    from perception.model_file import load_model
-    from perception.runtime import resolve_model
+    from perception.node.model_file import load_model
+    from perception.node.runtime import resolve_model
 
     torch.set_num_threads(args.threads)
     model = load_model(resolve_model(args.model))
     if args.data is not None:
         result = evaluate(model, open_dataset(args.data), args.split)
     else:
-        from perception.data import CENTRAL_OFFSET
+        from link.camera_geometry import CENTRAL_OFFSET
         from perception.dataset import held_out_samples
         from perception.evaluate import evaluate_arrays
 
@@ -223,13 +223,13 @@ def cmd_node(args: argparse.Namespace) -> int:
     if not args.lockstep and not (args.port and args.frames):
         sys.stderr.write("perception node: error: give --lockstep, or --port and --frames\n")
         return 2
-    from perception.node import main as node_main
+    from perception.node.process import main as node_main
 
     return node_main(args)
 
 
 def _format_quantize(manifest: dict) -> str:
-    from perception.data import OUTPUTS
+    from link.camera_geometry import OUTPUTS
 
     metrics, calibration = manifest["metrics"], manifest["calibration"]
     header = ("model", *(f"R² {o}" for o in OUTPUTS), *(f"MAE {o}" for o in OUTPUTS))
@@ -253,8 +253,8 @@ def cmd_quantize(args: argparse.Namespace) -> int:
     import torch
 
     from perception.data import open_dataset
+    from perception.node.runtime import resolve_model
     from perception.quantize import QuantizeConfig, quantize_run
-    from perception.runtime import resolve_model
 
     torch.set_num_threads(args.threads)
     config = QuantizeConfig(model=resolve_model(args.model), data=Path(args.data),
@@ -288,7 +288,7 @@ def _user_errors() -> tuple[type[Exception], ...]:
         return ()
     from perception.compare import CompareError
     from perception.data import DataError
-    from perception.model_file import ModelFileError
+    from perception.node.model_file import ModelFileError
     from perception.train import RunError
 
     return CompareError, DataError, ModelFileError, RunError
@@ -299,7 +299,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = parser.parse_args(argv)
     args.argv = argv   # recorded in a run's manifest
-    # Loading a cached int8 graph (perception.runtime) makes torch's C++ side warn, once,
+    # Loading a cached int8 graph (perception.node.runtime) makes torch's C++ side warn, once,
     # that quantised tensors are deprecated, on stderr past Python's warning filters; a
     # node's last stderr line is what the world reports if it dies. Read at torch's import,
     # which every command defers to here or later.

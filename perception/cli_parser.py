@@ -18,7 +18,7 @@ TRAIN_STATE_SIZES = (1, 2)
 """State sizes a dataset can feed: pitch, or pitch and roll (its ``state`` columns)."""
 
 MODEL_CHOICES = ("stateless", "single", "fc", "double", "mlp")
-"""``perception.models.MODEL_NAMES``, written out so that ``--help`` and bad input answer
+"""``perception.node.models.MODEL_NAMES``, written out so that ``--help`` and bad input answer
 without importing torch; tests/perception/test_training.py checks that the two agree (as it does for
 the ``train`` defaults below and ``perception.train``'s)."""
 TRAIN_EPOCHS, TRAIN_EPOCH_SAMPLES, TRAIN_MAX_MINUTES = 100, 8192, 30.0

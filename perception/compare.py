@@ -19,7 +19,7 @@ from pathlib import Path
 
 from scipy import stats
 
-from perception.data import OUTPUTS
+from link.camera_geometry import OUTPUTS
 
 
 class CompareError(Exception):

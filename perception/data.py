@@ -72,19 +72,21 @@ from pathlib import Path
 
 import numpy as np
 
+from link.camera_geometry import (
+    CENTRAL_OFFSET,
+    FOCAL_PX,
+    FRAME_PX,
+    OUTPUTS,
+    STATE_FIELDS,
+    WINDOW_ROWS,
+)
 from perception.npz_stream import NpzStream
 
 FORMAT = "statefly-frontnet-dataset"
 FORMAT_VERSION = 1
-FRAME_PX = 160          # HM01B0 binned mode cropped to 160x160 (docs/reference.md §3)
-WINDOW_ROWS = 96        # the CNN's 160x96 window (docs/reference.md §2)
-CENTRAL_OFFSET = (FRAME_PX - WINDOW_ROWS) // 2
-FOCAL_PX = 92.5         # focal length at 160x160 (docs/reference.md §3)
 SHARD_SAMPLES = 4096
 VAL_FRACTION = 0.1
 N_TEST_SUBJECTS = 3     # the issue: 3 identities held out for test
-OUTPUTS = ("x", "y", "z", "phi")
-STATE_FIELDS = ("pitch", "roll")
 SPLITS = ("train", "val", "test")
 
 MANIFEST = "manifest.json"
@@ -104,11 +106,6 @@ def sha256_file(path: Path) -> str:
             digest.update(block)
     return digest.hexdigest()
 
-
-def wrap_angle(angle: np.ndarray) -> np.ndarray:
-    """Angles [rad] wrapped to (-pi, pi]."""
-    wrapped = np.remainder(np.asarray(angle) + np.pi, 2 * np.pi) - np.pi
-    return np.where(wrapped <= -np.pi, wrapped + 2 * np.pi, wrapped)
 
 
 class DatasetWriter:

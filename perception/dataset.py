@@ -34,7 +34,7 @@ Sampling (per sample unless noted; all from numpy Generators seeded by ``seed``)
 Determinism: chunk k draws from ``SeedSequence(seed, spawn_key=(k,))``, so the data depend
 on the seed and ``n`` only, never on the worker count.
 
-Labels: ``sitl.scene.target.base_pose`` of the head at render time (``base_poses``: the
+Labels: ``scene.target.base_pose`` of the head at render time (``base_poses``: the
 same arithmetic for a chunk at once), for the rendered attitude and the camera config's
 mount offset.
 
@@ -53,14 +53,15 @@ from pathlib import Path
 
 import numpy as np
 
-from perception.data import DatasetWriter, wrap_angle
-from sitl.rotation import quat_from_euler
-from sitl.scene.body_batch import head_heights, pose_bodies
-from sitl.scene.camera import DEFAULT_CAMERA, CameraConfig, CameraModel, camera_poses
-from sitl.scene.render import draw_into, warm_up
-from sitl.scene.room import Room
-from sitl.scene.subject import SubjectPose, SubjectSpec, body
-from sitl.scene.target import base_poses
+from link.camera_geometry import wrap_angle
+from perception.data import DatasetWriter
+from scene.body_batch import head_heights, pose_bodies
+from scene.camera import DEFAULT_CAMERA, CameraConfig, CameraModel, camera_poses
+from scene.render import draw_into, warm_up
+from scene.room import Room
+from scene.rotation import quat_from_euler
+from scene.subject import SubjectPose, SubjectSpec, body
+from scene.target import base_poses
 
 # 2: the subject's face and shirt front differ from the back, forearms forward; the
 # envelope-weighted sampling above. 3: the envelope's drone height from the head's angle
@@ -237,7 +238,7 @@ def generate_chunk(seed: int, index: int, n: int, config: CameraConfig = DEFAULT
         draw_into(image, room, bodies.draw(i), cam, cam_cfg)
         image *= d.brightness[i]
         frames[i] = sensor.capture(image, rng)
-    # Labels: the head in the rendered drone's base frame (`sitl.scene.target.base_pose`).
+    # Labels: the head in the rendered drone's base frame (`scene.target.base_pose`).
     labels = base_poses(drone, quats, d.yaw, cam_cfg.mount_position_m, bodies.head_position,
                         d.facing).astype(np.float32)
     labels[:, 3] = wrap_angle(labels[:, 3])
@@ -245,7 +246,7 @@ def generate_chunk(seed: int, index: int, n: int, config: CameraConfig = DEFAULT
     out = (frames, labels, state, d.subject_ids)
     if not return_scenes:
         return out
-    from sitl.scene.snapshot import Scene   # only here: see sitl.scene.render's imports
+    from scene.snapshot import Scene
 
     scenes = [(Scene(0.0, room, spec, pose, body(spec, pose)), cam, cam_cfg, e)
               for spec, pose, cam, e in zip(specs, poses, cams, euler)]

@@ -1,7 +1,7 @@
 """Held-out evaluation of a trained model: MAE and R² per output, overall and per subject.
 
 Inputs are what the drone sees in flight: the central 96-row window and the real state
-(no augmentation). Metrics (computed by :mod:`sitl.scoring`, as the flights' are), per
+(no augmentation). Metrics (computed by :mod:`scene.scoring`, as the flights' are), per
 output o over the N evaluated samples:
 
 - MAE = mean |e|, with e = prediction - label, and for phi e wrapped to (-pi, pi] (an
@@ -18,7 +18,7 @@ since phi is relative to the drone's heading): what a following drone sees. On i
 against the true phi (least squares; 1 for a model that sees the facing, 0 for one that
 ignores it), beside the all-around metrics.
 
-The model file format is :mod:`perception.model_file`'s.
+The model file format is :mod:`perception.node.model_file`'s.
 """
 
 from __future__ import annotations
@@ -26,11 +26,11 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from link.camera_geometry import OUTPUTS, wrap_angle
 from perception.augment import central_batch
-from perception.data import OUTPUTS, Dataset, wrap_angle
-from perception.models import Frontnet
-from sitl import scoring
-from sitl.scoring import regression_metrics
+from perception.data import Dataset
+from perception.node.models import Frontnet
+from scene import scoring
 
 ENVELOPE_DISTANCE_M = (0.7, 2.0)
 ENVELOPE_FACING_RAD = np.radians(45.0)
@@ -48,7 +48,7 @@ def envelope_mask(labels: np.ndarray) -> np.ndarray:
 
 def envelope_metrics(prediction: np.ndarray, target: np.ndarray) -> dict:
     """``{"mae", "bias": {x, y, z, phi}, "phi_slope", "n"}`` on the envelope samples of N x 4
-    predictions and labels (:mod:`sitl.scoring`: phi errors wrapped; no slope for fewer
+    predictions and labels (:mod:`scene.scoring`: phi errors wrapped; no slope for fewer
     than two samples); each metric is None for every output on an empty envelope."""
     inside = envelope_mask(target)
     target = np.asarray(target, dtype=np.float64)[inside]
@@ -89,7 +89,7 @@ def evaluate_arrays(model: Frontnet, frames: np.ndarray, labels: np.ndarray,
         out.append(model(batch.images.contiguous(memory_format=torch.channels_last),
                           batch.state).numpy())
     prediction = np.concatenate(out)
-    return {**regression_metrics(prediction, labels),
+    return {**scoring.regression_metrics(prediction, labels),
             "envelope": envelope_metrics(prediction, labels)}
 
 
@@ -100,11 +100,11 @@ def evaluate(model: Frontnet, dataset: Dataset, split: str = "test") -> dict:
     prediction = predict(model, dataset, indices)
     target = dataset.labels[indices]
     subjects = dataset.subject[indices]
-    result = regression_metrics(prediction, target)
+    result = scoring.regression_metrics(prediction, target)
     result["split"] = split
     result["envelope"] = envelope_metrics(prediction, target)
     result["per_subject"] = {
-        str(s): regression_metrics(prediction[subjects == s], target[subjects == s])
+        str(s): scoring.regression_metrics(prediction[subjects == s], target[subjects == s])
         for s in np.unique(subjects)}
     return result
 

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from perception.models import MODEL_NAMES, Frontnet, build_model
+from perception.node.models import MODEL_NAMES, Frontnet, build_model
 
 _BATCH_NORMS = (nn.BatchNorm1d, nn.BatchNorm2d, nn.BatchNorm3d)
 

@@ -39,7 +39,7 @@ Run directory ``RUN``:
   best validation L1 and its epoch, the metric history, the run identity;
 - ``metrics.jsonl``: one line per epoch (epoch, train_l1 and val_l1 per output and mean, lr,
   seconds, images_per_s); rewritten from the checkpoint on resume;
-- ``model.pt``: the best model (:func:`perception.model_file.save_model`);
+- ``model.pt``: the best model (:func:`perception.node.model_file.save_model`);
 - ``manifest.json``: written when the run stops: command, seed, data version and dataset
   manifest sha256, schedule, why it stopped, best validation and test metrics, sha256 of
   model.pt, torch version.
@@ -64,16 +64,17 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from link.camera_geometry import OUTPUTS
 from perception.augment import (
     AugmentConfig,
     augment_batch,
     batch_generator,
     central_batch,
 )
-from perception.data import OUTPUTS, Dataset, open_dataset, sha256_file
+from perception.data import Dataset, open_dataset, sha256_file
 from perception.evaluate import evaluate, model_device, on_device, predict
-from perception.model_file import load_model, save_model
-from perception.models import Frontnet, build_model
+from perception.node.model_file import load_model, save_model
+from perception.node.models import Frontnet, build_model
 
 BATCH_SIZE = 64
 EPOCH_SAMPLES = 8192

@@ -23,7 +23,7 @@ side() {  # side NAME COMMAND...: run COMMAND in that side's tree
     shift
     (cd "$dir" && PYTHONPATH=$dir "$@")
 }
-side base python -c "from sitl.scene.render import warm_up; warm_up()"
+side base python -c "from scene.render import warm_up; warm_up()"
 
 for round in 1 2; do
     for s in base new; do

@@ -36,10 +36,10 @@ from pathlib import Path
 
 import jsbsim
 
+from scene.rotation import quat_from_euler
+from scene.truth import DroneTruth, Inertial, Vec3
 from sitl import units
 from sitl.motors import MotorParams, Motors
-from sitl.rotation import quat_from_euler
-from sitl.truth import DroneTruth, Inertial, Vec3
 
 # JSBSim root: the package's own data folder, never the jsbsim wheel's or the CWD.
 _DATA_DIR = Path(__file__).resolve().parent / "data"
@@ -288,7 +288,7 @@ class Airframe:
                         (self._fx() * k, -self._fy() * k, -self._fz() * k))
 
     def truth(self) -> DroneTruth:
-        """Full ground truth at ``t_ns``; see ``sitl.truth.DroneTruth`` for frames."""
+        """Full ground truth at ``t_ns``; see ``scene.truth.DroneTruth`` for frames."""
         r, ft, k = self._radius_m, units.M_PER_FT, self._sf_scale
         # The frame conversions of sitl.units, inlined (sign flips: NED and FRD to z up):
         # ned_to_world for position and velocity, euler_ned_to_world, frd_to_flu.

@@ -108,8 +108,8 @@ def _default_log_path(scenario, model: str) -> Path:
 
 def _perception(args: argparse.Namespace, scenario):
     """The node's configuration (None: the truth-fed oracle GAP8 or no GAP8 at all)."""
-    from perception.channel import NodeConfig
-    from perception.model_names import ORACLE
+    from perception.node.channel import NodeConfig
+    from perception.node.model_names import ORACLE
     from sitl.gap8 import NAMED_MODELS
 
     if args.model == ORACLE or scenario.mission.kind != "follow":
@@ -181,7 +181,7 @@ def _run_flight(args: argparse.Namespace, scenario, perception, node,
     # the renderer's kernels (else the first frame would keep the node waiting; first, so
     # that its compile notice comes at once) and the EKF's.
     if node is not None:
-        from sitl.scene.render import warm_up
+        from scene.render import warm_up
 
         warm_up()
     if scenario.flight.pilot == "flight" and scenario.flight.estimator == "kalman":

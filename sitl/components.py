@@ -20,20 +20,20 @@ import numpy as np
 from link.endpoint import Endpoint
 from link.ids import GAP8_COMPONENT, SYSTEM_ID
 from link.wire import SimWire
-from perception.channel import NodeConfig
+from perception.node.channel import NodeConfig
+from scene.behaviour import Behaviour
+from scene.camera import DEFAULT_CAMERA, CameraModel
+from scene.subject import SubjectSpec, builtin_subject
+from scene.truth import Vec3
 from sitl.airframe import Airframe, AirframeParams
 from sitl.clock import period_ns
 from sitl.gap8 import NodeProcess
 from sitl.linklog import TappedEnd
 from sitl.oracle import OracleGap8
 from sitl.scenario import Scenario
-from sitl.scene.behaviour import Behaviour
-from sitl.scene.camera import DEFAULT_CAMERA, CameraModel
-from sitl.scene.subject import SubjectSpec, builtin_subject
 from sitl.sensors import Flow, Imu, Range
 from sitl.stm32 import SIM_EPOCH_UNIX_NS, Stm32
 from sitl.testpilot import TestMission, TestPilot
-from sitl.truth import Vec3
 
 #: Generator streams spawned from the run seed, in this order (append only).
 RNG_STREAMS = ("imu", "flow", "range", "wire", "perception")

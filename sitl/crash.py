@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import math
 
-from sitl.rotation import tilt
-from sitl.scene.room import Room
-from sitl.truth import Quat, Vec3
+from scene.room import Room
+from scene.rotation import tilt
+from scene.truth import Quat, Vec3
 
 #: Tilt beyond this (from upright) is a crash: the firmware's supervisor cuts at 60°.
 CRASH_TILT_RAD = math.radians(60.0)

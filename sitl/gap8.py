@@ -27,14 +27,14 @@ from pathlib import Path
 
 import numpy as np
 
-from perception import channel as ch
-from perception.model_names import FLIGHT_MODELS
+from perception.node import channel as ch
+from perception.node.model_names import FLIGHT_MODELS
 from sitl.children import child_preexec
 
 NODE_COMMAND = (sys.executable, "-m", "perception.cli", "node", "--lockstep")
 #: What can play the GAP8, by name (anything else is a model path): the shipped CNNs, or
 #: the truth-fed stand-in :class:`sitl.oracle.OracleGap8`.
-#: The model names `sitl run --model` and campaigns take (perception.model_names).
+#: The model names `sitl run --model` and campaigns take (perception.node.model_names).
 NAMED_MODELS = FLIGHT_MODELS
 STOP_TIMEOUT_S = 5.0
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import math
 
+from scene.truth import Vec3
 from sitl import scoring
-from sitl.truth import Vec3
 
 #: The paper's follow distance: 1.3 m in front of the subject (docs/reference.md §5), as the
 #: flight stack flies it; written to the log's metadata for the analysis tools.
@@ -14,7 +14,7 @@ FOLLOW_DISTANCE_M = scoring.default_follow_distance_m()
 
 
 class MissionPhases:
-    """The current phase (one of ``sitl.schemas.MISSION_PHASES``; None before the flight).
+    """The current phase (one of ``log.schemas.MISSION_PHASES``; None before the flight).
     ``crashed`` is for good: what the commander decides after the world saw a crash
     (landing, say) is not a phase of the mission."""
 

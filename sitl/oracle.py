@@ -14,8 +14,8 @@ import math
 
 from link.dialect import statefly as mavlink
 from link.endpoint import Endpoint
-from sitl.scene.target import base_pose
-from sitl.truth import DroneTruth, Vec3
+from scene.target import base_pose
+from scene.truth import DroneTruth, Vec3
 
 #: The GAP8's inference time (docs/reference.md §1: 48 frames/s).
 INFERENCE_NS = 20_800_000

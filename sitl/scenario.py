@@ -8,7 +8,7 @@ Schema (every table and key optional; defaults are the Crazyflie's and the paper
     duration_s = 20.0              # simulated seconds
     physics_rate_hz = 1000.0       # JSBSim step
 
-    [room]                         # sitl.scene.room.Room: size_x_m, size_y_m, height_m, origin_x_m,
+    [room]                         # scene.room.Room: size_x_m, size_y_m, height_m, origin_x_m,
                                    # origin_y_m, floor/ceiling/walls looks, lighting
     [subject]
     id = 1                         # built-in subject 1, 2 or 3 (1.60, 1.75, 1.90 m)
@@ -73,15 +73,15 @@ except ModuleNotFoundError:  # Python 3.10
 
 from link.argtypes import MAX_DURATION_S, MAX_SEED, check_number, read_text
 from link.wire import DEFAULT_BAUD, WireFaults
-from sitl.config import ConfigError, from_dict, to_dict
-from sitl.scene.behaviour import (
+from scene.behaviour import (
     BUILTIN_BEHAVIOURS,
     Behaviour,
     BehaviourError,
     builtin_behaviour,
 )
-from sitl.scene.room import Room
-from sitl.scene.subject import builtin_subject
+from scene.room import Room
+from scene.subject import builtin_subject
+from sitl.config import ConfigError, from_dict, to_dict
 from sitl.sensors import FlowConfig, ImuConfig, RangeConfig
 
 Vec3 = tuple[float, float, float]

@@ -23,8 +23,8 @@ from link.dialect import statefly as mavlink
 from link.endpoint import Endpoint
 from link.ids import STM32_COMPONENT, SYSTEM_ID
 from link.wire import SimWire
+from log.messages import PosePrediction
 from sitl.linklog import TappedEnd
-from sitl.logmessages import PosePrediction
 from sitl.scenario import Scenario
 from sitl.sensors import FlowSample, ImuSample, RangeSample
 

@@ -9,8 +9,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from link.endpoint import Endpoint
-from sitl import scoring
-from sitl.truth import Vec3
+from scene import scoring
+from scene.truth import Vec3
 
 #: A base pose (x, y, z in m; phi in rad), as the CNN predicts it.
 BasePose = tuple[float, float, float, float]
@@ -50,7 +50,7 @@ class FlightSummary:
 
 class PredictionErrors:
     """The predictions the STM32 received, scored as the tools score a log
-    (:func:`sitl.scoring.score_predictions`): each valid one against the truth of the frame
+    (:func:`scene.scoring.score_predictions`): each valid one against the truth of the frame
     it was predicted from, matched by capture time (ns); a prediction of a frame no longer
     kept, or with a non-finite value, is not scored. A frame's truth is kept
     :data:`CAPTURE_KEPT_NS`, so nothing piles up over a long flight but the matched pairs."""

@@ -30,11 +30,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from flight.commander import Event
+from scene.truth import DroneTruth, Vec3
 from sitl.airframe import AirframeParams
 from sitl.mission import follow_target
 from sitl.motors import Motors
 from sitl.scenario import Scenario
-from sitl.truth import DroneTruth, Vec3
 
 GRAVITY = 9.80665
 

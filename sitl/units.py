@@ -16,7 +16,7 @@ constants directly, because a Python call costs more than the multiplication.
 
 from __future__ import annotations
 
-from sitl.truth import Vec3
+from scene.truth import Vec3
 
 # Exact by definition (international yard and pound agreement, 1959).
 M_PER_FT = 0.3048

@@ -51,22 +51,23 @@ from pathlib import Path
 from tqdm import tqdm
 
 from flight.commander import Event
-from perception.channel import NodeConfig
-from perception.model_names import ORACLE
-from sitl import components, schemas, scoring
+from log import schemas
+from log.messages import MissionPhase, PosePrediction
+from perception.node.channel import NodeConfig
+from perception.node.model_names import ORACLE
+from scene.camera import DEFAULT_CAMERA, camera_pose
+from scene.render import render
+from scene.snapshot import scene_at
+from scene.subject import head_pose
+from scene.target import base_pose
+from scene.truth import DroneTruth, Vec3
+from sitl import components, scoring
 from sitl.clock import LockstepClock, period_ns
 from sitl.crash import obstacle_hit, tipped_over
 from sitl.gap8 import Gap8Bridge, NodeProcess
-from sitl.logmessages import MissionPhase, PosePrediction
 from sitl.mission import FOLLOW_DISTANCE_M, MissionPhases, follow_target
 from sitl.scenario import Scenario
-from sitl.scene.camera import DEFAULT_CAMERA, camera_pose
-from sitl.scene.render import render
-from sitl.scene.snapshot import scene_at
-from sitl.scene.subject import head_pose
-from sitl.scene.target import base_pose
 from sitl.summary import FlightSummary, PredictionErrors, link_errors
-from sitl.truth import DroneTruth, Vec3
 from sitl.worldlog import WorldLog
 
 #: The AI-deck camera sits on the front of the drone, looking forward (docs/reference.md §3).

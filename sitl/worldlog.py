@@ -1,7 +1,7 @@
-"""The flight log as the world writes it: every topic of ``sitl.schemas.TOPICS``, each
+"""The flight log as the world writes it: every topic of ``log.schemas.TOPICS``, each
 written here and nowhere else, from the world's own objects (sensor samples, the truth,
 the flight app's state, link taps). :class:`WorldLog` decides what a message holds;
-:class:`sitl.flightlog.FlightLogWriter` under it writes the MCAP file.
+:class:`log.writer.FlightLogWriter` under it writes the MCAP file.
 
 The log time of every message is the tick that writes it; a message's own time stamp
 (``t_ns``, ``timestamp``) is when what it describes happened, which for a commander event
@@ -19,16 +19,17 @@ import numpy as np
 from flight.app import FlightApp
 from flight.commander import Event
 from link.endpoint import Endpoint
-from sitl import foxglove, schemas
-from sitl import logmessages as lm
-from sitl.flightlog import FlightLogWriter
+from log import foxglove, schemas
+from log import messages as lm
+from log.writer import FlightLogWriter
+from scene.camera import window
+from scene.rotation import yaw_quat
+from scene.snapshot import Scene
+from scene.truth import DroneTruth, Vec3
 from sitl.linklog import TappedEnd
-from sitl.rotation import yaw_quat
-from sitl.scene.camera import window
-from sitl.scene.snapshot import Scene, scene_update
+from sitl.scene_markers import scene_update
 from sitl.sensors import FlowSample, ImuSample, RangeSample
 from sitl.testpilot import TestPilot
-from sitl.truth import DroneTruth, Vec3
 
 IDENTITY_Q = (1.0, 0.0, 0.0, 0.0)
 #: /scene is sent when the person moves, and at least this often (ns).

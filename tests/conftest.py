@@ -2,7 +2,7 @@
 
 import pytest
 
-from perception.runtime import CACHE_ENV
+from perception.node.runtime import CACHE_ENV
 
 
 @pytest.fixture(autouse=True, scope="session")

@@ -1,22 +1,27 @@
-"""The import contract between the top-level packages (the README's map states each
-folder's job; this is what keeps the jobs apart).
+"""The import contract between the top-level packages: the rule that docs/design.md and
+the README's map state, checked exactly, package by package.
 
-The layering rule, lowest first; a package may import only the layers below it:
+The layering, lowest first; each package may import only what its row names (and
+itself):
 
-1. ``link``: the wire. No other project package.
-2. ``flight``: the STM32. ``link`` only: the firmware stand-in never sees the world.
-3. ``perception``'s node side (the GAP8: ``node``, ``runtime``, ``models``,
-   ``model_file``, ``model_names``, ``channel``, ``quantize``, ``weights``): ``link`` only. Its offline side (dataset, training,
-   evaluation) may also draw on the scene stack (``sitl.scene`` and the plain geometry
-   it rests on), never on the flying world.
-4. ``sitl``: the world. ``flight``, ``link`` and ``perception``'s node side (it launches
-   the node). ``sitl.scene`` rests only on ``sitl.rotation``, ``sitl.truth``,
-   ``sitl.schemas``, ``sitl.foxglove`` and ``link.argtypes``.
-5. ``tools`` and ``bench``: on top; nothing below imports them, except that each CLI's
-   ``bench`` command imports its benchmark. ``tools``' log readers read logs and never fly.
+==================  ================================================================
+package             may import
+==================  ================================================================
+``link``            nothing of the project (the wire, the camera geometry, CLI checks)
+``log``             nothing of the project (the log's schema, writer and reader)
+``flight``          ``link`` (the STM32 never sees the world)
+``scene``           ``link`` (what the camera sees, shared by the world and the dataset)
+``perception.node`` ``link`` (what the GAP8 runs)
+``perception``      ``link``, ``scene``, ``perception.node`` (the offline tools)
+``sitl``            ``link``, ``log``, ``flight``, ``scene``, ``perception.node``
+``tools``           everything below (``tools``' log readers never fly)
+``bench``           everything below
+==================  ================================================================
 
-Checked twice: statically, every ``import`` statement in the source (function-level ones
-included); and dynamically, the modules an entry point really loads, in a fresh process.
+Nothing below ``tools`` and ``bench`` imports them, except that each CLI's ``bench``
+command imports its benchmark. Checked twice: statically, every ``import`` statement in
+the source (function-level ones included); and dynamically, the modules an entry point
+really loads, in a fresh process.
 """
 
 from __future__ import annotations
@@ -30,12 +35,19 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("link", "flight", "perception", "sitl", "tools", "bench")
-NODE_SIDE = ("perception.node", "perception.runtime", "perception.models",
-             "perception.model_file", "perception.model_names", "perception.channel",
-             "perception.quantize", "perception.weights")
-#: What the scene stack and perception's offline side may use of sitl beyond sitl.scene.
-SCENE_BASE = ("sitl.rotation", "sitl.truth", "sitl.schemas", "sitl.foxglove", "link.argtypes")
+PACKAGES = ("link", "log", "flight", "scene", "perception", "sitl", "tools", "bench")
+#: Each package (most specific prefix first wins) and what it may import besides itself.
+RULE = {
+    "link": (),
+    "log": (),
+    "flight": ("link",),
+    "scene": ("link",),
+    "perception.node": ("link",),
+    "perception": ("link", "scene", "perception.node"),
+    "sitl": ("link", "log", "flight", "scene", "perception.node"),
+    "tools": ("link", "log", "flight", "scene", "perception", "sitl"),
+    "bench": ("link", "log", "flight", "scene", "perception", "sitl"),
+}
 #: The CLI modules whose `bench` command imports a benchmark.
 CLI_BENCH = {"link.cli": ("bench.link",), "sitl.cli": ("bench.world", "bench.closed_loop"),
              "perception.cli": ("bench.perception",)}
@@ -59,7 +71,7 @@ def _project_imports() -> dict[str, set[str]]:
             for node in ast.walk(ast.parse(path.read_text(), str(path))):
                 if isinstance(node, ast.ImportFrom):
                     assert node.level == 0, f"{module}: relative import"
-                    # `from sitl import schemas` imports sitl.schemas: keep the name
+                    # `from sitl import scoring` imports sitl.scoring: keep the name
                     names = [f"{node.module}.{alias.name}" for alias in node.names]
                 elif isinstance(node, ast.Import):
                     names = [alias.name for alias in node.names]
@@ -72,21 +84,14 @@ def _project_imports() -> dict[str, set[str]]:
 IMPORTS = _project_imports()
 
 
+def package_of(module: str) -> str:
+    """The row of :data:`RULE` that governs ``module``: its longest matching prefix."""
+    return max((p for p in RULE if _within(module, (p,))), key=len)
+
+
 def _allowed(module: str) -> tuple[str, ...]:
-    top = module.split(".")[0]
-    if top == "link":
-        return ("link",)
-    if top == "flight":
-        return ("flight", "link")
-    if _within(module, NODE_SIDE):
-        return ("perception", "link")
-    if top == "perception":
-        return ("perception", "link", "sitl.scene", "sitl.scoring", *SCENE_BASE)
-    if _within(module, ("sitl.scene",)):
-        return ("sitl.scene", *SCENE_BASE)
-    if top == "sitl":
-        return ("sitl", "flight", "link", *NODE_SIDE, "perception")
-    return PACKAGES  # tools, bench: anything below
+    package = package_of(module)
+    return (package, *RULE[package])
 
 
 def _violations() -> list[str]:
@@ -115,11 +120,32 @@ def test_the_checker_catches_a_violation():
         IMPORTS["flight.commander"].discard("sitl.world")
 
 
-def test_perception_imports_only_the_scene_stack_of_sitl():
-    perception_sitl = {name for module, names in IMPORTS.items() if module.startswith("perception")
-                       for name in names if name.startswith("sitl")}
-    assert perception_sitl, "perception's dataset draws on sitl.scene: expected some imports"
-    assert all(_within(n, ("sitl.scene", "sitl.scoring", *SCENE_BASE)) for n in perception_sitl)
+def test_the_rule_is_the_one_the_issue_states():
+    """The three boundaries the architecture issue names, checked on their own."""
+    for module, names in IMPORTS.items():
+        if module.startswith("perception"):
+            assert not {n for n in names if _within(n, ("sitl",))}, module
+        if module.startswith("scene"):
+            assert not {n for n in names if _within(n, ("sitl", "flight", "perception", "tools",
+                                                        "bench", "log"))}, module
+        if module.startswith("perception.node"):
+            assert all(_within(n, ("link", "perception.node")) for n in names), module
+
+
+def test_the_checker_refuses_each_boundary_crossing():
+    """Each row is enforced: one forbidden import per boundary, added by hand."""
+    crossings = {"perception.dataset": "sitl.world", "perception.node.process": "perception.data",
+                 "scene.camera": "log.schemas", "sitl.world": "perception.dataset",
+                 "log.writer": "sitl.world", "link.wire": "flight.app"}
+    for module, name in crossings.items():
+        IMPORTS.setdefault(module, set()).add(name)
+    try:
+        found = set(_violations())
+        for module, name in crossings.items():
+            assert f"{module} imports {name}" in found
+    finally:
+        for module, name in crossings.items():
+            IMPORTS[module].discard(name)
 
 
 def test_nothing_below_imports_tools_or_bench():
@@ -145,8 +171,13 @@ def _loaded_by(module: str) -> set[str]:
     # the firmware: no world, no CNN, no simulator libraries
     ("flight.app", {"sitl", "perception", "tools", "bench", "jsbsim", "cv2", "torch"}),
     # the GAP8 node and the runtime it serves models with: no world, no firmware
-    ("perception.node", {"sitl", "flight", "tools", "bench", "jsbsim", "cv2"}),
-    ("perception.runtime", {"sitl", "flight", "tools", "bench", "jsbsim", "cv2"}),
+    ("perception.node.process", {"sitl", "flight", "scene", "log", "tools", "bench", "jsbsim",
+                                 "cv2", "numba"}),
+    ("perception.node.runtime", {"sitl", "flight", "scene", "log", "tools", "bench", "jsbsim",
+                                 "cv2", "numba"}),
+    # the scene stack: no world, no firmware, no CNN, no log
+    ("scene.render", {"sitl", "flight", "perception", "log", "tools", "bench", "jsbsim",
+                      "torch"}),
     # the log analysis CLI: reads logs, never flies
     ("tools.flightlog_cli", {"jsbsim", "torch", "bench"}),
 ])
@@ -158,5 +189,5 @@ def test_log_reading_tools_never_import_the_world():
     for module, names in IMPORTS.items():
         if module.startswith("tools") and not _within(module, FLYING_TOOLS):
             flying = {n for n in names if _within(n, ("sitl.world", "sitl.campaign", "sitl.stm32",
-                                                       "sitl.gap8", "perception.node"))}
+                                                       "sitl.gap8", "perception.node.process"))}
             assert not flying, f"{module} imports {flying}"

@@ -19,7 +19,7 @@ import platform
 import sys
 from pathlib import Path
 
-from tools.logreader import FlightLog, LogError, open_log
+from log.reader import FlightLog, LogError, open_log
 
 #: Libraries whose kernels a flight's numbers go through.
 FLIGHT_LIBRARIES = ("numpy", "scipy", "torch", "opencv-python-headless", "jsbsim", "filterpy",

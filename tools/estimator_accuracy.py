@@ -21,9 +21,9 @@ from collections.abc import Sequence
 from flight.estimator.base import Estimator
 from flight.estimator.factory import ESTIMATORS, make_estimator
 from flight.messages import FlowReading, ImuReading, RangeReading, StateEstimate
+from scene.truth import DroneTruth
 from sitl.clock import period_ns
 from sitl.scenario import Scenario, load_scenario
-from sitl.truth import DroneTruth
 from sitl.world import World
 
 #: Errors are averaged from this long (s) after the estimator became ready: the EKF starts

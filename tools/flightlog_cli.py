@@ -26,7 +26,8 @@ import numpy as np
 from tqdm import tqdm
 
 from link import argtypes
-from perception.model_names import BASELINE, NEW
+from log.reader import FlightLog, LogError, open_log
+from perception.node.model_names import BASELINE, NEW
 from tools import hold
 from tools.flightlog import FlightlogError
 from tools.flightlog.compare import compare
@@ -60,7 +61,6 @@ from tools.flightlog.meta import (
 )
 from tools.flightlog.text import format_comparison, format_mae_table
 from tools.flightlog.tlog import export_tlog
-from tools.logreader import FlightLog, LogError, open_log
 
 PROG = "flightlog"
 

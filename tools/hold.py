@@ -33,13 +33,13 @@ from typing import Any
 
 import numpy as np
 
+from log.reader import FlightLog
+from log.schemas import NS_PER_S
 from sitl import scoring
-from sitl.schemas import NS_PER_S
 from tools.flightlog import FlightlogError
 from tools.flightlog.events import TIMELINE_TOPICS, Timeline
 from tools.flightlog.follow import position_of, resample, yaw_of
 from tools.flightlog.meta import read_meta
-from tools.logreader import FlightLog
 
 REACH_M = 0.3
 STEADY_S = 3.0

@@ -17,7 +17,9 @@ firmware's stabilizer likewise waits for ``sensorsAreCalibrated``.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+
 from flight.messages import FlowReading, ImuReading, RangeReading, StateEstimate
+
 
 class Estimator(ABC):
     """A state estimator fed with sensor readings, all in ``flight.messages`` types."""

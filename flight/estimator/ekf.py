@@ -64,6 +64,7 @@ from flight.messages import (
     Vec3,
 )
 
+
 @dataclass(frozen=True)
 class KalmanConfig:
     """Firmware defaults (``kalman_core_params_defaults.h`` unless noted)."""

@@ -3,7 +3,7 @@ firmware's form (kalman_core.c): the rotation matrix has the w² + x² − y² �
 which for a quaternion of norm n is n² times a rotation (never a shear), as between two
 normalisations. Frames: ``body`` x forward, y left, z up; ``world`` z up (docs/design.md).
 
-The simulator's own rotations (`sitl.rotation`) use the unit-quaternion form
+The simulator's own rotations (`scene.rotation`) use the unit-quaternion form
 1 − 2(y² + z²); the two agree to rounding for unit quaternions but not bit for bit, and
 each side's flights are pinned by its own form, so the two are kept apart on purpose.
 

@@ -121,7 +121,7 @@ def run_campaign(options: CampaignOptions, progress: bool = True) -> CampaignRep
         # notice comes at once) and the EKF's: compiled here, once, or loaded, so that
         # workers started after this only load the cache and none compiles beside another.
         if start_node:
-            from sitl.scene.render import warm_up
+            from scene.render import warm_up
 
             warm_up()
         from flight.estimator.ekf import warm_up as warm_up_estimator

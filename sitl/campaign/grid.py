@@ -8,11 +8,11 @@ import json
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
-from perception.model_names import ORACLE
+from perception.node.model_names import ORACLE
+from scene.subject import BUILTIN_SUBJECT_IDS
 from sitl.config import ConfigError
 from sitl.gap8 import NAMED_MODELS, model_label
 from sitl.scenario import Scenario, load_scenario
-from sitl.scene.subject import BUILTIN_SUBJECT_IDS
 
 #: The campaign's scenarios and their digit in the seed (append only: seeds must not move).
 SCENARIO_CODES = {"stand": 1, "kneel": 2}

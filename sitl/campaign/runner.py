@@ -15,8 +15,8 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from perception.channel import NodeConfig
-from perception.model_names import ORACLE
+from perception.node.channel import NodeConfig
+from perception.node.model_names import ORACLE
 from sitl.campaign.grid import FlightSpec
 from sitl.children import watch_parent
 from sitl.config import ConfigError, one_line

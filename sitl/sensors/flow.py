@@ -40,8 +40,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from flight.messages import FlowReading
+from scene.truth import DroneTruth
 from sitl.sensors.noise import NormalStream
-from sitl.truth import DroneTruth
 
 
 @dataclass(frozen=True, slots=True)

@@ -40,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flight.messages import ImuReading
-from sitl.truth import Inertial
+from scene.truth import Inertial
 
 #: The datasheet's "g" (ISO 80000-3 standard gravity), m/s².
 STANDARD_GRAVITY_M_S2 = 9.80665

@@ -29,8 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from flight.messages import RangeReading
+from scene.truth import DroneTruth
 from sitl.sensors.noise import NormalStream
-from sitl.truth import DroneTruth
 
 #: zranger2.c ``expStdB`` (m) at ``expPointB`` (m), which fix ``expCoeff``.
 _FIRMWARE_STD_B_M = 0.2

@@ -20,8 +20,8 @@ from flight.controller.gains import ControllerGains, PidGains
 from flight.controller.pid import Pid
 from flight.messages import Control, Setpoint, StateEstimate
 from flight.mixer import PWM_MAX, mix
+from scene.truth import DroneTruth
 from sitl.airframe import Airframe
-from sitl.truth import DroneTruth
 
 GAINS = ControllerGains()
 DT_INNER_NS = 2_000_000          # 500 Hz

@@ -41,8 +41,8 @@ import pytest
 from scipy import signal
 
 from flight.estimator.base import Estimator
-from flight.estimator.factory import make_estimator
 from flight.estimator.ekf import KalmanConfig, KalmanEstimator
+from flight.estimator.factory import make_estimator
 from flight.estimator.lowpass import (
     GyroBiasCalibration,
     ImuFilterConfig,
@@ -52,9 +52,9 @@ from flight.estimator.lowpass import (
 )
 from flight.estimator.mahony import MahonyConfig, MahonyEstimator
 from flight.messages import FlowReading, ImuReading, RangeReading, StateEstimate
-from sitl.rotation import quat_from_euler, quat_to_matrix
+from scene.rotation import quat_from_euler, quat_to_matrix
+from scene.truth import DroneTruth, Inertial
 from sitl.sensors import Flow, FlowConfig, Imu, ImuConfig, Range, RangeConfig
-from sitl.truth import DroneTruth, Inertial
 from tools.estimator_accuracy import accuracy_table, estimator_accuracy
 
 G0 = 9.80665  # the SITL's gravity (m/s²): the synthetic specific force must match its world

@@ -7,9 +7,9 @@ from dataclasses import replace
 import pytest
 
 from flight.facing import FacingAnchor, FacingConfig
+from log.reader import open_log
 from sitl.scenario import SubjectSetup, load_scenario
 from sitl.world import World
-from tools.logreader import open_log
 
 S = 1_000_000_000
 MS = 1_000_000

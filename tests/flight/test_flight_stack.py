@@ -8,9 +8,9 @@ from dataclasses import replace
 import pytest
 
 from link.parser import FrameParser
+from log.reader import open_log
 from sitl.scenario import LinkSetup, load_scenario
 from sitl.world import World
-from tools.logreader import open_log
 
 S = 1_000_000_000
 

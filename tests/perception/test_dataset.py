@@ -54,10 +54,10 @@ def test_subjects_procedural():
 
 
 def test_label_matches_rendered_head():
-    from sitl.scene.camera import project
-    from sitl.scene.render import render
-    from sitl.scene.snapshot import Scene
-    from sitl.scene.subject import SubjectPose, body
+    from scene.camera import project
+    from scene.render import render
+    from scene.snapshot import Scene
+    from scene.subject import SubjectPose, body
 
     _, labels, _, _, scenes = gen.generate_chunk(5, 0, 64, return_scenes=True)
     checked = 0

@@ -10,16 +10,16 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from link.camera_geometry import wrap_angle
 from perception import dataset as gen
-from perception.data import wrap_angle
-from sitl.rotation import quat_from_euler
-from sitl.scene.camera import CameraModel, camera_pose
-from sitl.scene.render import render
-from sitl.scene.room import Room
-from sitl.scene.snapshot import Scene
-from sitl.scene.subject import SubjectPose, body
-from sitl.scene.target import base_pose
-from sitl.truth import DroneTruth
+from scene.camera import CameraModel, camera_pose
+from scene.render import render
+from scene.room import Room
+from scene.rotation import quat_from_euler
+from scene.snapshot import Scene
+from scene.subject import SubjectPose, body
+from scene.target import base_pose
+from scene.truth import DroneTruth
 
 _ZERO3 = (0.0, 0.0, 0.0)
 

@@ -1,11 +1,11 @@
-"""One vocabulary of model names (``perception.model_names``): the flight models, the
+"""One vocabulary of model names (``perception.node.model_names``): the flight models, the
 architectures, and every place that names them agree."""
 
 from link.dialect import statefly as mavlink
-from perception import model_names as names
-from perception.models import MODEL_NAMES
-from perception.runtime import ALIASES
-from perception.weights import SHIPPED, shipped_dir
+from perception.node import model_names as names
+from perception.node.models import MODEL_NAMES
+from perception.node.runtime import ALIASES
+from perception.node.weights import SHIPPED, shipped_dir
 from sitl import gap8, stm32
 
 

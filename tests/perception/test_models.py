@@ -27,7 +27,7 @@ from perception.macs import (
     model_cost,
     table1,
 )
-from perception.models import MODEL_NAMES, build_model
+from perception.node.models import MODEL_NAMES, build_model
 
 ROOT = Path(__file__).resolve().parents[2]
 STATEFUL = [name for name in MODEL_NAMES if name != "stateless"]

@@ -17,8 +17,14 @@ from link.encoder import Encoder
 from link.ids import STM32_COMPONENT, SYSTEM_ID
 from link.parser import FrameParser
 from link.transport import PtyPair
-from perception import channel as ch
-from perception.node import FRAME_SHAPE, WINDOW_TOP, Gap8App, NodeError, serve_realtime
+from perception.node import channel as ch
+from perception.node.process import (
+    FRAME_SHAPE,
+    WINDOW_TOP,
+    Gap8App,
+    NodeError,
+    serve_realtime,
+)
 from sitl.gap8 import NodeFailed, NodeProcess
 
 MS = 1_000_000

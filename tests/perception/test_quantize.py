@@ -12,25 +12,24 @@ from numpy.lib.stride_tricks import sliding_window_view
 from torch import nn
 from torch.ao.nn.intrinsic.quantized import ConvReLU2d as QuantisedConvReLU2d
 
+from link.camera_geometry import CENTRAL_OFFSET, WINDOW_ROWS
 from perception import cli, cli_parser
 from perception.augment import central_batch
-from perception.data import CENTRAL_OFFSET, N_TEST_SUBJECTS, WINDOW_ROWS, open_dataset
+from perception.data import N_TEST_SUBJECTS, open_dataset
 from perception.dataset import CHUNK, TEST_SUBJECTS, generate, generate_chunk
-from perception.evaluate import regression_metrics
-from perception.model_file import ModelFileError, save_model
-from perception.models import build_model
+from perception.node.int8 import INT8_FILE, load_int8, prepare_int8
+from perception.node.model_file import ModelFileError, save_model
+from perception.node.models import build_model
+from perception.node.weights import SHIPPED, load_shipped, shipped_dir, shipped_manifest
 from perception.quantize import (
     CALIBRATION_SAMPLES,
-    INT8_FILE,
     INT8_MANIFEST,
     R2_TOLERANCE,
     QuantizeConfig,
     calibration_indices,
-    load_int8,
-    prepare_int8,
     quantize_run,
 )
-from perception.weights import SHIPPED, load_shipped, shipped_dir, shipped_manifest
+from scene.scoring import regression_metrics
 
 REGENERATED_CHUNKS = 4   # 256 samples of the shipped models' dataset, 45 of test subjects
 

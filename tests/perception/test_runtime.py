@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 import torch
 
-import perception.runtime as runtime_module
-from perception.data import CENTRAL_OFFSET, WINDOW_ROWS
+import perception.node.runtime as runtime_module
+from link.camera_geometry import CENTRAL_OFFSET, WINDOW_ROWS
 from perception.dataset import generate_chunk
-from perception.model_file import ModelFileError, save_model
-from perception.models import build_model
-from perception.quantize import INT8_FILE, load_int8, save_int8
-from perception.runtime import load_runtime
-from perception.weights import SHIPPED, load_shipped, shipped_dir
+from perception.node.int8 import INT8_FILE, load_int8, save_int8
+from perception.node.model_file import ModelFileError, save_model
+from perception.node.models import build_model
+from perception.node.runtime import load_runtime
+from perception.node.weights import SHIPPED, load_shipped, shipped_dir
 
 N_FRAMES = 12
 

@@ -31,10 +31,11 @@ from perception.augment import (
     synthetic_pitch,
 )
 from perception.data import DataError, DatasetWriter, open_dataset
-from perception.evaluate import evaluate, regression_metrics
-from perception.model_file import load_model
-from perception.models import MODEL_NAMES
+from perception.evaluate import evaluate
+from perception.node.model_file import load_model
+from perception.node.models import MODEL_NAMES
 from perception.train import TrainConfig, epoch_order, train
+from scene.scoring import regression_metrics
 
 ROOT = Path(__file__).resolve().parents[2]
 F, CY = 92.5, 79.5

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from perception.model_file import ModelFileError
-from perception.weights import SHIPPED, load_shipped, shipped_dir, shipped_manifest
+from perception.node.model_file import ModelFileError
+from perception.node.weights import SHIPPED, load_shipped, shipped_dir, shipped_manifest
 
 
 @pytest.mark.parametrize("name", SHIPPED)
@@ -61,10 +61,10 @@ R2_TOLERANCE = 0.1
 @pytest.mark.parametrize("name", SHIPPED)
 @torch.no_grad()
 def test_r2_on_a_regenerated_test_set_matches_the_manifest(name):
+    from link.camera_geometry import CENTRAL_OFFSET
     from perception.augment import central_batch
-    from perception.data import CENTRAL_OFFSET
     from perception.dataset import CHUNK, TEST_SUBJECTS, generate_chunk
-    from perception.evaluate import regression_metrics
+    from scene.scoring import regression_metrics
 
     manifest = shipped_manifest(name)
     seed = manifest["data"]["generator_seed"]

@@ -23,10 +23,10 @@ import numpy as np
 import pytest
 
 import sitl
+from scene.rotation import quat_from_euler
 from sitl import units
 from sitl.airframe import Airframe, AirframeParams
 from sitl.motors import PWM_MAX, MotorParams, Motors
-from sitl.rotation import quat_from_euler
 
 G0 = 9.80665
 DT = 0.001

@@ -1,4 +1,4 @@
-"""sitl.scene.body_batch: many bodies posed at once must be, bit for bit, what the
+"""scene.body_batch: many bodies posed at once must be, bit for bit, what the
 renderer makes of `subject.body` one pose at a time, and draw the same image."""
 
 import math
@@ -6,10 +6,10 @@ import math
 import numpy as np
 
 from bench.render import follow_view
-from sitl.scene.body_batch import head_heights, pose_bodies
-from sitl.scene.render import _prepare_body, draw_into, render
-from sitl.scene.snapshot import Scene
-from sitl.scene.subject import SubjectPose, body, builtin_subject, head_pose
+from scene.body_batch import head_heights, pose_bodies
+from scene.render import _prepare_body, draw_into, render
+from scene.snapshot import Scene
+from scene.subject import SubjectPose, body, builtin_subject, head_pose
 
 
 def _poses(n: int, seed: int) -> tuple[list, list]:

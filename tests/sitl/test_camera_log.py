@@ -7,12 +7,12 @@ from dataclasses import replace
 
 import pytest
 
-from perception.channel import NodeConfig
+from log.reader import open_log
+from perception.node.channel import NodeConfig
 from sitl.cli import main
 from sitl.scenario import LogSetup, load_scenario
 from sitl.world import World
 from tools.digest import log_digest
-from tools.logreader import open_log
 
 
 def _fly(tmp_path, every: int):

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from log.reader import open_log, read_metadata
 from sitl.campaign import (
     MANIFEST_NAME,
     CampaignGrid,
@@ -19,7 +20,6 @@ from sitl.campaign import (
     run_campaign,
 )
 from sitl.cli import main
-from tools.logreader import open_log, read_metadata
 
 ROOT = Path(__file__).resolve().parents[2]
 #: 2 flights × 2 workers, the truth-fed GAP8, 6 s each (the follow phase starts at 4 s).

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from tools.logreader import open_log
+from log.reader import open_log
 
 ROOT = Path(__file__).resolve().parents[2]
 

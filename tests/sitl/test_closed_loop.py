@@ -13,13 +13,13 @@ from pathlib import Path
 import pytest
 
 from bench.closed_loop import format_breakdown, time_breakdown
-from perception.channel import NodeConfig
+from log.reader import open_log
+from log.schemas import TOPICS
+from perception.node.channel import NodeConfig
+from scene.rotation import tilt
 from sitl.gap8 import NodeProcess
-from sitl.rotation import tilt
 from sitl.scenario import SubjectSetup, load_scenario
-from sitl.schemas import TOPICS
 from sitl.world import World
-from tools.logreader import open_log
 
 FOLLOW_S = 9.0
 
@@ -71,7 +71,7 @@ def test_the_drone_closes_on_the_subject_with_the_cnn(tmp_path, node):
     assert abs(summary.final_vertical_error_m) < 0.5
     assert summary.frames > 0.9 * FOLLOW_S * 48 and summary.frames_dropped == 0
     # Bounds on the flight MAE of the shipped stateful model (its offline test MAE is
-    # x 0.69, y 0.50, z 0.25 m; see perception/weights/mlp/manifest.json).
+    # x 0.69, y 0.50, z 0.25 m; see perception/node/weights/mlp/manifest.json).
     assert summary.mae["x"] < 1.0 and summary.mae["y"] < 0.8 and summary.mae["z"] < 0.5
     assert set(open_log(out).summary().topics) == set(TOPICS)
     predictions = messages(out, "/perception/prediction")

@@ -21,8 +21,8 @@ from pathlib import Path
 
 import pytest
 
+from log.reader import open_log
 from tools.digest import log_digest, machine_fingerprint
-from tools.logreader import open_log
 
 REFERENCE = Path(__file__).resolve().parents[1] / "data" / "flight_digests.json"
 RECORD_ENV = "STATEFLY_RECORD_FLIGHT_DIGESTS"

@@ -10,12 +10,12 @@ from dataclasses import replace
 import jsonschema
 import pytest
 
-from perception.channel import NodeConfig
-from sitl import logmessages as lm
+from log import messages as lm
+from log.reader import open_log
+from log.schemas import SCHEMAS, TOPICS
+from perception.node.channel import NodeConfig
 from sitl.scenario import load_scenario
-from sitl.schemas import SCHEMAS, TOPICS
 from sitl.world import World
-from tools.logreader import open_log
 
 
 def _fields(cls: type) -> list[dataclasses.Field]:
@@ -49,7 +49,7 @@ def test_message_fields_are_the_schema_properties(name):
 
 
 def test_a_message_is_encoded_as_its_fields_in_order():
-    from sitl.flightlog import to_json
+    from log.writer import to_json
 
     stats = lm.LinkStats(lm.Stm32Receiver(1, 2, 3, 4, 5, 6, 7, True, 8),
                          lm.LinkReceiver(9, 0, 0, 0, 0, 0, 0, False))

@@ -18,10 +18,10 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from sitl import foxglove, schemas
-from sitl.flightlog import FlightLogWriter, source_revision, to_json
-from sitl.schemas import SCHEMAS, TOPICS
-from tools.logreader import LogError, open_log, read_messages, read_metadata, summary
+from log import foxglove, schemas
+from log.reader import LogError, open_log, read_messages, read_metadata, summary
+from log.schemas import SCHEMAS, TOPICS
+from log.writer import FlightLogWriter, source_revision, to_json
 
 REPO = Path(__file__).resolve().parents[2]
 MS = 1_000_000
@@ -223,7 +223,7 @@ def test_the_file_is_byte_for_byte_what_the_mcap_writer_writes(tmp_path, chunk_s
     import zstandard
     from mcap.writer import Writer
 
-    from sitl.flightlog import ZSTD_LEVEL
+    from log.writer import ZSTD_LEVEL
 
     level = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
     monkeypatch.setattr(mcap.writer.zstandard, "compress", level.compress)
@@ -393,7 +393,7 @@ def test_not_an_mcap_file_is_a_one_line_log_error(tmp_path):
 
 _CHILD = """
 import sys
-from sitl.flightlog import FlightLogWriter
+from log.writer import FlightLogWriter
 from tests.sitl.test_logwriter import META, MS, SAMPLES
 path, seconds, report_every_ms = sys.argv[1], float(sys.argv[2]), int(sys.argv[3])
 topics = list(SAMPLES)

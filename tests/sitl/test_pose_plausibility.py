@@ -7,10 +7,10 @@ import pytest
 
 from flight.follow import FollowConfig, PredictedPose, plausible
 from link.dialect import statefly as mavlink
+from log.reader import open_log
 from sitl.oracle import OracleGap8
 from sitl.scenario import load_scenario
 from sitl.world import World
-from tools.logreader import open_log
 
 GARBAGE = [(4.0, 0.0, -1.06e22, 0.0), (math.nan, 0.0, 0.2, 0.0), (4.0, math.inf, 0.2, 0.0),
            (-2.0, 0.0, 0.2, 0.0), (30.0, 0.0, 0.2, 0.0), (4.0, 0.0, 0.2, 7.0),

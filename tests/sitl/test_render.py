@@ -9,10 +9,8 @@ import numpy as np
 import pytest
 
 from bench.render import follow_view
-from sitl.config import ConfigError, from_dict
-from sitl.rotation import quat_from_euler
-from sitl.scene.behaviour import builtin_behaviour
-from sitl.scene.camera import (
+from scene.behaviour import builtin_behaviour
+from scene.camera import (
     CameraConfig,
     CameraModel,
     camera_pose,
@@ -20,10 +18,11 @@ from sitl.scene.camera import (
     project,
     window,
 )
-from sitl.scene.render import grey, render, surface_pattern
-from sitl.scene.room import Room, SurfaceLook
-from sitl.scene.snapshot import Scene, scene_at
-from sitl.scene.subject import (
+from scene.render import grey, render, surface_pattern
+from scene.room import Room, SurfaceLook
+from scene.rotation import quat_from_euler
+from scene.snapshot import Scene, scene_at
+from scene.subject import (
     Body,
     Box,
     Capsule,
@@ -33,6 +32,7 @@ from sitl.scene.subject import (
     builtin_subject,
     head_pose,
 )
+from sitl.config import ConfigError, from_dict
 
 LEVEL = (1.0, 0.0, 0.0, 0.0)
 CFG = CameraConfig()

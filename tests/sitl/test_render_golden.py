@@ -25,18 +25,18 @@ from pathlib import Path
 
 import numpy as np
 
-from sitl.rotation import quat_from_euler
-from sitl.scene.camera import (
+from scene.camera import (
     DEFAULT_CAMERA,
     CameraConfig,
     CameraModel,
     CameraPose,
     camera_pose,
 )
-from sitl.scene.render import render
-from sitl.scene.room import Room
-from sitl.scene.snapshot import Scene
-from sitl.scene.subject import SubjectPose, body, builtin_subject, head_pose
+from scene.render import render
+from scene.room import Room
+from scene.rotation import quat_from_euler
+from scene.snapshot import Scene
+from scene.subject import SubjectPose, body, builtin_subject, head_pose
 
 GOLDEN = Path(__file__).parents[1] / "data" / "golden_frames.npz"
 # A sensor as the dataset draws one (perception.dataset: exposure, gain, noise, blur).

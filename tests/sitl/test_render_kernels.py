@@ -11,8 +11,8 @@ import cv2
 import numpy as np
 import pytest
 
-from sitl.scene.kernels import jit, raster, room, sensor
-from sitl.scene.kernels.raster import ONE, SHIFT
+from scene.kernels import jit, raster, room, sensor
+from scene.kernels.raster import ONE, SHIFT
 
 
 def _random_polygon(rng: np.random.Generator, trial: int) -> np.ndarray:
@@ -81,7 +81,7 @@ def test_texture_mapping_matches_warp_perspective_within_float_rounding():
 
 @pytest.mark.parametrize("sigma", [0.3, 0.5, 0.75, 0.8, 1.7])
 def test_lens_blur_matches_gaussian_blur(sigma):
-    from sitl.scene.camera import _gaussian_taps
+    from scene.camera import _gaussian_taps
 
     image = np.random.default_rng(18).random((160, 160), np.float32)
     expected = cv2.GaussianBlur(image, (0, 0), sigma, borderType=cv2.BORDER_REPLICATE)
@@ -92,12 +92,12 @@ def test_lens_blur_matches_gaussian_blur(sigma):
 
 @pytest.mark.process
 def test_a_later_process_loads_the_kernels_instead_of_compiling(tmp_path):
-    from sitl.scene.render import warm_up
+    from scene.render import warm_up
 
     warm_up()    # this process: compiled or loaded, now surely in the cache
     assert any(jit.cache_dir().rglob("*.nbi")), "no numba index in the cache directory"
     env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
-    run = subprocess.run([sys.executable, "-c", "from sitl.scene.render import warm_up; warm_up()"],
+    run = subprocess.run([sys.executable, "-c", "from scene.render import warm_up; warm_up()"],
                          env=env, capture_output=True, text=True, timeout=300, check=True)
     assert "compiling" not in run.stderr
 

@@ -8,11 +8,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from sitl.rotation import quat_to_matrix
-from sitl.scene.behaviour import Behaviour, BehaviourError, builtin_behaviour
-from sitl.scene.room import SURFACE_NAMES, Room
-from sitl.scene.snapshot import scene_at, scene_update
-from sitl.scene.subject import (
+from scene.behaviour import Behaviour, BehaviourError, builtin_behaviour
+from scene.room import SURFACE_NAMES, Room
+from scene.rotation import quat_to_matrix
+from scene.snapshot import scene_at
+from scene.subject import (
     BUILTIN_SUBJECT_IDS,
     Body,
     SubjectPose,
@@ -20,6 +20,7 @@ from sitl.scene.subject import (
     builtin_subject,
     head_pose,
 )
+from sitl.scene_markers import scene_update
 
 POSTURES = [i / 20 for i in range(21)]
 SUBJECTS = [builtin_subject(i) for i in BUILTIN_SUBJECT_IDS]

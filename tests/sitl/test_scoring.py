@@ -1,18 +1,19 @@
-"""``sitl.scoring`` on small cases computed by hand."""
+"""``scene.scoring`` and ``sitl.scoring`` on small cases computed by hand."""
 
 import math
 
 import numpy as np
 import pytest
 
+from scene import scoring as pose_scoring
 from sitl import scoring
 
 
 def test_matching_is_by_exact_capture_time() -> None:
     truth_ns = np.array([100, 200, 300])
-    index = scoring.match_by_capture(np.array([200, 250, 100, 300, 301, 99]), truth_ns)
+    index = pose_scoring.match_by_capture(np.array([200, 250, 100, 300, 301, 99]), truth_ns)
     assert index.tolist() == [1, -1, 0, 2, -1, -1]
-    assert scoring.match_by_capture(np.array([5, 6]), np.array([], dtype=np.int64)).tolist() \
+    assert pose_scoring.match_by_capture(np.array([5, 6]), np.array([], dtype=np.int64)).tolist() \
         == [-1, -1]
 
 
@@ -23,9 +24,9 @@ def test_phi_errors_wrap_to_minus_pi_plus_pi() -> None:
     truth = np.array([[0.0, 0.0, 0.0, -math.pi + 0.1],   # error 2π − 0.2 → −0.2
                       [0.0, 0.0, 0.0, math.pi - 0.1],    # error −2π + 0.2 → +0.2
                       [0.0, 0.0, 0.0, 0.0]])             # error π stays π: (−π, π]
-    errors = scoring.pose_errors(predicted, truth)
+    errors = pose_scoring.pose_errors(predicted, truth)
     assert errors[:, 3] == pytest.approx([-0.2, 0.2, math.pi])
-    assert scoring.mae(errors)["phi"] == pytest.approx((0.2 + 0.2 + math.pi) / 3)
+    assert pose_scoring.mae(errors)["phi"] == pytest.approx((0.2 + 0.2 + math.pi) / 3)
 
 
 def test_score_counts_unmatched_and_invalid_and_averages_the_rest() -> None:
@@ -38,18 +39,18 @@ def test_score_counts_unmatched_and_invalid_and_averages_the_rest() -> None:
                           [9.0, 9.0, 9.0, 9.0],     # no truth at 40: unmatched
                           [np.nan, 0.0, 0.0, 0.0]])  # a null output: invalid
     valid = np.array([True, True, True, True, True])
-    scored = scoring.score_predictions(capture, predicted, valid, truth_ns, truth)
+    scored = pose_scoring.score_predictions(capture, predicted, valid, truth_ns, truth)
     assert (scored.n, scored.unmatched, scored.invalid) == (3, 1, 1)
     assert scored.mae == pytest.approx({"x": 0.5, "y": 0.5 / 3, "z": 0.5 / 3,
                                         "phi": (0.2 + (2 * math.pi - 6.0)) / 3})
-    flagged = scoring.score_predictions(capture, predicted, [True, False, True, True, True],
+    flagged = pose_scoring.score_predictions(capture, predicted, [True, False, True, True, True],
                                         truth_ns, truth)
     assert (flagged.n, flagged.unmatched, flagged.invalid) == (2, 1, 2)
     assert flagged.mae["x"] == pytest.approx(0.25)
 
 
 def test_no_match_has_no_mae() -> None:
-    scored = scoring.score_predictions(np.array([1]), np.zeros((1, 4)), np.array([True]),
+    scored = pose_scoring.score_predictions(np.array([1]), np.zeros((1, 4)), np.array([True]),
                                        np.array([2]), np.zeros((1, 4)))
     assert (scored.n, scored.unmatched, scored.mae) == (0, 1, None)
 
@@ -58,7 +59,7 @@ def test_regression_metrics_mae_and_r2() -> None:
     target = np.array([[1.0, 0.0, 0.0, 0.5], [2.0, 0.0, 1.0, 0.5], [3.0, 0.0, 2.0, 0.5]])
     prediction = target + np.array([[0.5, 0.1, 0.0, 0.1], [-0.5, 0.1, 0.0, -0.1],
                                     [0.0, 0.1, 0.0, 0.1]])
-    m = scoring.regression_metrics(prediction, target)
+    m = pose_scoring.regression_metrics(prediction, target)
     assert m["n"] == 3
     assert m["mae"] == pytest.approx({"x": 1 / 3, "y": 0.1, "z": 0.0, "phi": 0.1})
     # x: SS_res 0.5, SS_tot 2 → 0.75; z perfect → 1; y and phi constant labels → None.
@@ -71,10 +72,10 @@ def test_phi_slope_sees_through_the_wrap() -> None:
     truth[:, 3] = [3.0, 3.1, -3.1]
     predicted = truth.copy()
     predicted[:, 3] = [3.0 - 0.05, 3.1 - 0.05, -3.1 - 0.05]  # slope 1 once unwrapped
-    errors = scoring.pose_errors(predicted, truth)
-    assert scoring.bias(errors)["phi"] == pytest.approx(-0.05)
-    assert scoring.phi_slope(errors, truth) == pytest.approx(1.0)
-    assert scoring.phi_slope(errors[:1], truth[:1]) is None
+    errors = pose_scoring.pose_errors(predicted, truth)
+    assert pose_scoring.bias(errors)["phi"] == pytest.approx(-0.05)
+    assert pose_scoring.phi_slope(errors, truth) == pytest.approx(1.0)
+    assert pose_scoring.phi_slope(errors[:1], truth[:1]) is None
 
 
 def test_true_target_and_follow_errors() -> None:

@@ -9,8 +9,9 @@ import math
 import numpy as np
 import pytest
 
+from scene.rotation import quat_from_euler
+from scene.truth import DroneTruth, Inertial
 from sitl.config import ConfigError, from_dict
-from sitl.rotation import quat_from_euler
 from sitl.sensors import (
     Flow,
     FlowConfig,
@@ -22,7 +23,6 @@ from sitl.sensors import (
     RangeSample,
 )
 from sitl.sensors.noise import NormalStream
-from sitl.truth import DroneTruth, Inertial
 
 G = 9.80665
 QUIET_IMU = ImuConfig(gyro_noise_density_dps_rthz=0.0, accel_noise_density_ug_rthz=0.0,

@@ -1,5 +1,5 @@
 """The MAE ``sitl run`` prints is the MAE ``flightlog mae`` reads from the same flight's
-log: one metric (``sitl.scoring``), whichever side computes it.
+log: one metric (``scene.scoring``), whichever side computes it.
 
 The world scores every prediction the STM32 receives, from take-off (the node runs before
 the CNN output is enabled), so its summary is the log's ``whole`` window, not the

@@ -1,13 +1,13 @@
-"""sitl.scene.target: the head in the drone's base frame, one drone at a time and many."""
+"""scene.target: the head in the drone's base frame, one drone at a time and many."""
 
 import math
 
 import numpy as np
 import pytest
 
-from sitl.rotation import quat_from_euler
-from sitl.scene.target import base_pose, base_poses
-from sitl.truth import DroneTruth
+from scene.rotation import quat_from_euler
+from scene.target import base_pose, base_poses
+from scene.truth import DroneTruth
 
 ZERO3 = (0.0, 0.0, 0.0)
 MOUNT = (0.03, 0.0, 0.01)

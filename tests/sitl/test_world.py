@@ -11,11 +11,11 @@ import pytest
 from mcap.reader import make_reader
 
 from flight.commander import Phase
+from log.reader import open_log
+from log.schemas import MISSION_PHASES, TOPICS
 from sitl.config import ConfigError
 from sitl.scenario import builtin_scenarios, load_scenario, parse_scenario
-from sitl.schemas import MISSION_PHASES, TOPICS
 from sitl.world import World
-from tools.logreader import open_log
 
 ROOT = Path(__file__).resolve().parents[2]
 #: Topics the world writes with the truth-fed test pilot (the flight stack and perception

@@ -21,12 +21,12 @@ from mcap.reader import make_reader
 
 from link.dialect import statefly as mavlink
 from link.parser import FrameParser
-from sitl import foxglove, schemas
-from sitl.flightlog import FlightLogWriter
-from sitl.schemas import SCHEMAS, TOPICS
+from log import foxglove, schemas
+from log.reader import read_messages
+from log.schemas import SCHEMAS, TOPICS
+from log.writer import FlightLogWriter
 from tools.flightlog import tlog
 from tools.flightlog_cli import FIGURE_PX, main
-from tools.logreader import read_messages
 
 REPO = Path(__file__).resolve().parents[2]
 MS = 1_000_000

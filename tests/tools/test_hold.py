@@ -7,11 +7,11 @@ from pathlib import Path
 
 import pytest
 
-from sitl import foxglove, schemas
+from log import foxglove, schemas
+from log.reader import open_log
 from tests.tools.test_flightlog import MS, Q0, flight_meta, run_json, write_log
 from tools import hold
 from tools.flightlog_cli import main
-from tools.logreader import open_log
 
 YAW_PI = (0.0, 0.0, 0.0, 1.0)   # (w, x, y, z): facing −x
 

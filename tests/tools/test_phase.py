@@ -8,7 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from sitl import foxglove, schemas
+from log import foxglove, schemas
+from log.reader import open_log
 from tests.tools.test_flightlog import (
     MS,
     Q0,
@@ -21,7 +22,6 @@ from tests.tools.test_flightlog import (
 from tools import hold
 from tools.flightlog.events import PHASE_TOPIC, Timeline
 from tools.flightlog.meta import read_meta
-from tools.logreader import open_log
 
 
 @pytest.fixture

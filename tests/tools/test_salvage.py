@@ -11,10 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from log.reader import open_log
 from sitl.scenario import load_scenario
 from sitl.world import World
 from tools.flightlog_cli import main
-from tools.logreader import open_log
 
 
 @pytest.fixture(scope="module")

@@ -18,9 +18,9 @@ One module per job:
 =========================  ==========================================================
 
 The numbers themselves (matching by capture time, wrapped errors, the follow target)
-come from :mod:`sitl.scoring`, which the world's summary uses too.
+come from :mod:`scene.scoring`, which the world's summary uses too.
 
-Every function reads logs through :mod:`tools.logreader`, so truncated logs of killed runs
+Every function reads logs through :mod:`log.reader`, so truncated logs of killed runs
 are recovered (``FlightMeta.recovered``, with the readable bytes); bad files raise its
 one-line ``LogError``, analyses that cannot be done raise :class:`FlightlogError`.
 """

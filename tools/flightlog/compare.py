@@ -16,8 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from perception.data import OUTPUTS
-from perception.model_names import BASELINE, NEW
+from link.camera_geometry import OUTPUTS
+from perception.node.model_names import BASELINE, NEW
 from tools.flightlog import FlightlogError
 from tools.flightlog.mae import FlightMae, change_pct
 

@@ -29,11 +29,11 @@ from typing import Any
 
 import numpy as np
 
-from perception.data import OUTPUTS
-from sitl.schemas import NS_PER_S
+from link.camera_geometry import OUTPUTS
+from log.reader import FlightLog
+from log.schemas import NS_PER_S
 from tools.flightlog import FlightlogError
 from tools.flightlog.events import event_of
-from tools.logreader import FlightLog
 
 CSV_RATE_HZ = 100.0
 #: A held CSV value expires after this many median intervals of its topic.

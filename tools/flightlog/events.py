@@ -25,7 +25,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from sitl.schemas import NS_PER_S, LogLevel
+from log.schemas import NS_PER_S, LogLevel
 from tools.flightlog.meta import FlightMeta
 
 PHASE_TOPIC = "/mission/phase"

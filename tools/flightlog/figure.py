@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from pathlib import Path
 
-from perception.model_names import BASELINE, NEW
+from perception.node.model_names import BASELINE, NEW
 from tools.flightlog import FlightlogError
 from tools.flightlog.follow import CONFIDENCE, FollowCurves
 

@@ -24,12 +24,12 @@ from typing import Any, Literal
 
 import numpy as np
 
+from log.reader import FlightLog
+from log.schemas import NS_PER_S
 from sitl import scoring
-from sitl.schemas import NS_PER_S
 from tools.flightlog import FlightlogError
 from tools.flightlog.events import TIMELINE_TOPICS, Timeline
 from tools.flightlog.meta import FlightMeta
-from tools.logreader import FlightLog
 
 CONFIDENCE = 0.90
 PLOT_RATE_HZ = 10.0

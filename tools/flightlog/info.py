@@ -5,10 +5,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from sitl.schemas import NS_PER_S
+from log.reader import FlightLog, LogSummary
+from log.schemas import NS_PER_S
 from tools.flightlog.events import TIMELINE_TOPICS, Event, Phase, Timeline
 from tools.flightlog.meta import FlightMeta, read_meta
-from tools.logreader import FlightLog, LogSummary
 
 
 @dataclass(frozen=True)

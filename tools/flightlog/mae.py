@@ -4,7 +4,7 @@ Each ``/perception/prediction`` is matched with the ``/perception/truth`` record
 same ``capture_time_ns`` (exactly: both come from the same camera frame, and
 docs/reference.md §9 says to align by capture, never by arrival). A prediction with
 ``valid`` false or a null output is *invalid*; a valid one without a truth record is
-*unmatched*; both are counted and left out (:func:`sitl.scoring.score_predictions`).
+*unmatched*; both are counted and left out (:func:`scene.scoring.score_predictions`).
 Errors are prediction − truth, x y z in m, phi in rad wrapped to (−π, π]. A group's MAE
 is pooled: the mean over every matched prediction of its flights (each frame weighs the
 same, as a test set's MAE does). The window (:data:`WINDOWS`): ``experiment`` (the
@@ -25,13 +25,13 @@ from typing import Any
 
 import numpy as np
 
-from perception.data import OUTPUTS
-from perception.model_names import BASELINE, NEW
-from sitl import scoring
+from link.camera_geometry import OUTPUTS
+from log.reader import FlightLog
+from perception.node.model_names import BASELINE, NEW
+from scene import scoring
 from tools.flightlog import FlightlogError
 from tools.flightlog.events import TIMELINE_TOPICS, Timeline
 from tools.flightlog.meta import FlightMeta, check_group_keys, read_meta
-from tools.logreader import FlightLog
 
 WINDOWS = ("experiment", "whole")
 DEFAULT_WINDOW = "experiment"
@@ -51,7 +51,7 @@ class PoseSeries:
     truth: np.ndarray             # (M, 4)
 
     def score(self) -> scoring.Scored:
-        """The predictions scored against the truth (``sitl.scoring``)."""
+        """The predictions scored against the truth (``scene.scoring``)."""
         return scoring.score_predictions(self.capture_ns, self.predicted, self.valid,
                                          self.truth_capture_ns, self.truth)
 

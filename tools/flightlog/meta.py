@@ -1,6 +1,6 @@
 """The flight's metadata and the logs to read.
 
-Flight metadata (the ``"statefly"`` record of ``sitl.flightlog``): ``scenario`` (the
+Flight metadata (the ``"statefly"`` record of ``log.writer``): ``scenario`` (the
 resolved scenario: its ``name``, ``subject.behaviour``, ``mission.cnn_enable_s``),
 ``subject``, ``model``, ``seed``, optionally ``flight`` (index within a campaign group),
 ``follow_distance_m`` (read by ``sitl.scoring.follow_distance_m``).
@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from log.reader import METADATA_NAME, FlightLog, LogError
 from tools.flightlog import FlightlogError
-from tools.logreader import METADATA_NAME, FlightLog, LogError
 
 #: Keys flights can be grouped by.
 GROUP_KEYS = ("model", "scenario", "subject")
@@ -31,7 +31,7 @@ class FlightMeta:
     scenario: str            # scenario name
     behaviour: str | None    # subject behaviour: stand, kneel, ...
     subject: str             # subject id as logged ("1".."3")
-    model: str               # a flight model (perception.model_names), or a file's stem
+    model: str               # a flight model (perception.node.model_names), or a file's stem
     seed: int | None
     flight: int | None       # index within its campaign group, when logged
     cnn_enable_s: float | None  # planned moment the CNN output is enabled (s)

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from perception.data import OUTPUTS
+from link.camera_geometry import OUTPUTS
 from tools.flightlog.compare import Comparison
 from tools.flightlog.mae import FlightMae, GroupMae, Mae, ModelChange
 

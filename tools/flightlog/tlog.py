@@ -36,8 +36,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from link.parser import FrameParser
+from log.reader import FlightLog
 from tools.flightlog import FlightlogError
-from tools.logreader import FlightLog
 
 LINK_DIRECTIONS = ("stm32_to_gap8", "gap8_to_stm32")
 PYMAVLINK_DIALECT = "statefly"

@@ -1,0 +1,77 @@
+"""The model file (``model.pt``, written by training): a ``torch.save`` of
+``{"format": MODEL_FORMAT, "model": name, "state_size": s, "state_dict": ...}`` with
+s = 0 for the stateless model, loadable with ``torch.load(weights_only=True)``.
+
+Node side (docs/design.md): the GAP8 node loads models through this module, so it imports
+nothing of the offline evaluation or of ``sitl``.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import torch
+
+from perception.node.models import MODEL_NAMES, Frontnet, build_model
+
+MODEL_FORMAT = "statefly-frontnet-model/1"
+
+
+class ModelFileError(Exception):
+    """A model file is missing, unreadable or not a StateFly model (one-line message)."""
+
+
+def save_model(model: Frontnet, path: Path, **extra: object) -> None:
+    """Write ``model`` to ``path`` atomically (module docstring); ``extra`` is recorded too."""
+    state_dict = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save({"format": MODEL_FORMAT, "model": model.name, "state_size": model.state_size,
+                "state_dict": state_dict, **extra}, tmp)
+    os.replace(tmp, path)
+
+
+def model_identity(path: Path, blob: dict) -> tuple[str, int]:
+    """(model name, state size) of a loaded model file's dict; ModelFileError naming the
+    file if either is missing or malformed, or the weights are absent."""
+    name, state_size = blob.get("model"), blob.get("state_size")
+    if name not in MODEL_NAMES:
+        raise ModelFileError(f"{path}: unknown model {name!r}" if name is not None
+                             else f"{path}: no model name in the file")
+    if isinstance(state_size, bool) or not isinstance(state_size, int) or state_size < 0:
+        raise ModelFileError(f"{path}: state_size must be a non-negative integer, "
+                             f"got {state_size!r}")
+    if not isinstance(blob.get("state_dict"), dict):
+        raise ModelFileError(f"{path}: no weights (state_dict) in the file")
+    return name, state_size
+
+
+def read_model_file(path: Path, file_format: str, kind: str = "model") -> dict:
+    """The saved dict of a model file of ``file_format`` (``kind`` names it in errors:
+    "model", "int8 model"); ModelFileError if it is missing, damaged or another format."""
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise ModelFileError(f"{path}: no such {kind} file") from None
+    except Exception as exc:  # torch raises many types for a damaged file
+        raise ModelFileError(f"{path}: unreadable {kind} file ({type(exc).__name__})") from None
+    if not isinstance(blob, dict) or blob.get("format") != file_format:
+        raise ModelFileError(f"{path}: not a {file_format} file")
+    return blob
+
+
+def load_model(path: str | os.PathLike) -> Frontnet:
+    """The model saved at ``path`` (a model.pt, or a run directory holding one), in eval
+    mode."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "model.pt"
+    blob = read_model_file(path, MODEL_FORMAT)
+    name, state_size = model_identity(path, blob)
+    model = build_model(name, state_size or 1)
+    try:
+        model.load_state_dict(blob["state_dict"])
+    except RuntimeError as exc:
+        raise ModelFileError(f"{path}: weights do not fit a {name} model "
+                             f"({str(exc).splitlines()[0]})") from None
+    return model.eval()
