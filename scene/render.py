@@ -65,8 +65,9 @@ from scene.camera import (
 from scene.kernels import body as body_kernel
 from scene.kernels import room as room_kernel
 from scene.kernels.body import LUMA
+from scene.primitives import RGB, Body
 from scene.room import Room, SurfaceLook
-from scene.subject import RGB, Body, SubjectPose, body, builtin_subject
+from scene.subject import SubjectPose, body, builtin_subject
 
 if TYPE_CHECKING:
     # Not at run time: the dataset generator renders without scenes (and the snapshot

@@ -15,8 +15,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from scene.behaviour import Behaviour
+from scene.primitives import Body
 from scene.room import Room
-from scene.subject import Body, SubjectPose, SubjectSpec, body
+from scene.subject import SubjectPose, SubjectSpec, body
 from scene.truth import Vec3
 
 

@@ -1,7 +1,7 @@
 """The person the drone follows: who they are (`SubjectSpec`), where they are and how they
-hold themselves (`SubjectPose`), and an articulated body of simple primitives posed by
-forward kinematics (`body`), whose head centre is the ground truth the CNN is scored on
-(`head_pose`).
+hold themselves (`SubjectPose`), and an articulated body of simple primitives
+(scene/primitives.py) posed by forward kinematics (`body`), whose head centre is the ground
+truth the CNN is scored on (`head_pose`).
 
 Frames (docs/design.md): ``world`` is right-handed, z up, origin on the floor below the drone's
 take-off point. The subject's own frame has its origin on the floor straight below the
@@ -26,10 +26,8 @@ import math
 import struct
 from dataclasses import dataclass
 
-from scene.rotation import quat_to_matrix
+from scene.primitives import RGB, Body, Box, Capsule, Ellipsoid
 from scene.truth import Quat, Vec3
-
-RGB = tuple[float, float, float]
 
 # Segment lengths and landmark heights as fractions of stature H, from Drillis & Contini
 # (1966), "Body segment parameters", Rep. 1166-03, New York University, as drawn in
@@ -177,67 +175,6 @@ class SubjectPose:
     yaw_rad: float
     posture: float
 
-
-@dataclass(frozen=True, slots=True)
-class Capsule:
-    """Tapered capsule: convex hull of the sphere (a, radius_a) and the sphere (b, radius_b).
-    Limbs point from the proximal joint a to the distal one b. World frame, m."""
-
-    name: str
-    a: Vec3
-    b: Vec3
-    radius_a: float
-    radius_b: float
-    rgb: RGB
-
-
-@dataclass(frozen=True, slots=True)
-class Box:
-    """Box of edge lengths `size` along its own axes, centred on `centre`; `orientation`
-    (w, x, y, z) rotates box axes into world. World frame, m."""
-
-    name: str
-    centre: Vec3
-    size: Vec3
-    orientation: Quat
-    rgb: RGB
-
-    def corners(self) -> tuple[Vec3, ...]:
-        """The 8 corners in world, m (box-axis signs in binary order −−−, −−+, …, +++)."""
-        r = quat_to_matrix(self.orientation)
-        hx, hy, hz = self.size[0] / 2, self.size[1] / 2, self.size[2] / 2
-        cx, cy, cz = self.centre
-        out = []
-        for sx in (-hx, hx):
-            for sy in (-hy, hy):
-                for sz in (-hz, hz):
-                    out.append((cx + r[0][0] * sx + r[0][1] * sy + r[0][2] * sz,
-                                cy + r[1][0] * sx + r[1][1] * sy + r[1][2] * sz,
-                                cz + r[2][0] * sx + r[2][1] * sy + r[2][2] * sz))
-        return tuple(out)
-
-
-@dataclass(frozen=True, slots=True)
-class Ellipsoid:
-    """Ellipsoid of semi-axes `radii` along its own axes; `orientation` (w, x, y, z)
-    rotates them into world. For the head, own x is the facing direction. World, m."""
-
-    name: str
-    centre: Vec3
-    radii: Vec3
-    orientation: Quat
-    rgb: RGB
-
-
-@dataclass(frozen=True, slots=True)
-class Body:
-    """The posed body in world: every primitive a renderer draws, and the head truth."""
-
-    ellipsoids: tuple[Ellipsoid, ...]   # head, hair, eyes, nose
-    boxes: tuple[Box, ...]              # torso, pelvis, shirt front, feet
-    capsules: tuple[Capsule, ...]       # neck, arms, hands, legs
-    head_position: Vec3                 # head centre, world (m)
-    head_yaw: float                     # facing yaw, world (rad)
 
 
 def _swing(angle: float, length: float) -> tuple[float, float]:

@@ -12,9 +12,9 @@ import math
 from typing import Any
 
 from log import foxglove
+from scene.primitives import RGB, Capsule
 from scene.room import Room
 from scene.snapshot import Scene
-from scene.subject import RGB, Capsule
 from scene.truth import Quat, Vec3
 
 # Walls and floor are drawn in Foxglove as thin slabs just outside the room volume.

@@ -18,20 +18,12 @@ from scene.camera import (
     project,
     window,
 )
+from scene.primitives import Body, Box, Capsule, Ellipsoid
 from scene.render import grey, render, surface_pattern
 from scene.room import Room, SurfaceLook
 from scene.rotation import quat_from_euler
 from scene.snapshot import Scene, scene_at
-from scene.subject import (
-    Body,
-    Box,
-    Capsule,
-    Ellipsoid,
-    SubjectPose,
-    body,
-    builtin_subject,
-    head_pose,
-)
+from scene.subject import SubjectPose, body, builtin_subject, head_pose
 from sitl.config import ConfigError, from_dict
 
 LEVEL = (1.0, 0.0, 0.0, 0.0)

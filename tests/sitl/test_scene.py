@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 
 from scene.behaviour import Behaviour, BehaviourError, builtin_behaviour
+from scene.primitives import Body
 from scene.room import SURFACE_NAMES, Room
 from scene.rotation import quat_to_matrix
 from scene.snapshot import scene_at
 from scene.subject import (
     BUILTIN_SUBJECT_IDS,
-    Body,
     SubjectPose,
     body,
     builtin_subject,

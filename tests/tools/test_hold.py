@@ -9,7 +9,7 @@ import pytest
 
 from log import foxglove, schemas
 from log.reader import open_log
-from tests.tools.test_flightlog import MS, Q0, flight_meta, run_json, write_log
+from tests.tools.flightlog_helpers import MS, Q0, flight_meta, run_json, write_log
 from tools import hold
 from tools.flightlog_cli import main
 

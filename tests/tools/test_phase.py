@@ -10,7 +10,7 @@ import pytest
 
 from log import foxglove, schemas
 from log.reader import open_log
-from tests.tools.test_flightlog import (
+from tests.tools.flightlog_helpers import (
     MS,
     Q0,
     flight_meta,
