@@ -18,7 +18,9 @@ than this graph when timed beside it.
 
 Determinism: the graph is fixed at load, warmed up there (TorchScript's profiling executor
 specialises a graph on its first calls), and runs on one thread by default, so equal inputs
-give bit-equal outputs.
+give bit-equal outputs; and on any x86-64 CPU with AVX2 the same ones, since the package
+pins oneDNN, MKL and ATen to their AVX2 kernels before torch runs (:mod:`perception.node.isa`;
+a cached graph is ISA-neutral: one traced unpinned on AVX-512 gives the pinned outputs).
 
 Graph cache: tracing and freezing take about a second, more than the rest of a node's
 start-up after importing torch, so the frozen graph is saved (``torch.jit.save``) in
