@@ -47,9 +47,17 @@ def check_number(name: str, value: object, *, low: float | None = None,
     return value
 
 
+#: What a seed must be, in the words of every refusal (config loaders and ``--seed``).
+SEED_RANGE = "a non-negative integer below 2**63"
+
+
 def check_seed(name: str, value: object) -> int:
-    """A seed: an integer in 0 .. :data:`MAX_SEED`."""
-    return int(check_number(name, value, low=0, high=MAX_SEED, integer=True))
+    """A seed: an integer in 0 .. :data:`MAX_SEED`; else one ValueError for every way of
+    missing it (a float, a bool, a negative or too large int), naming ``name``."""
+    try:
+        return int(check_number(name, value, low=0, high=MAX_SEED, integer=True))
+    except ValueError:
+        raise ValueError(f"{name} must be {SEED_RANGE}, got {value!r}") from None
 
 
 def number(kind: type = float, *, low: float | None = None, high: float | None = None,
@@ -79,7 +87,7 @@ def number(kind: type = float, *, low: float | None = None, high: float | None =
 
 def seed(text: str) -> int:
     """A ``--seed``: an integer in 0 .. :data:`MAX_SEED`."""
-    return number(int, low=0, high=MAX_SEED, what="a non-negative integer below 2**63")(text)
+    return number(int, low=0, high=MAX_SEED, what=SEED_RANGE)(text)
 
 
 #: ``--duration``-like options: seconds, above 0, at most a day.

@@ -71,7 +71,7 @@ try:
 except ModuleNotFoundError:  # Python 3.10
     import tomli as tomllib  # type: ignore[no-redef]
 
-from link.argtypes import MAX_DURATION_S, MAX_SEED, check_number, read_text
+from link.argtypes import MAX_DURATION_S, check_number, check_seed, read_text
 from link.wire import DEFAULT_BAUD, WireFaults
 from scene.behaviour import (
     BUILTIN_BEHAVIOURS,
@@ -206,9 +206,7 @@ class Scenario:
     def __post_init__(self) -> None:
         # numpy seeds a generator only from a non-negative integer, and the wire takes it
         # as a 64-bit one.
-        if type(self.seed) is not int or not 0 <= self.seed <= MAX_SEED:
-            raise ValueError(f"seed must be a non-negative integer below 2**63, "
-                             f"got {self.seed!r}")
+        check_seed("seed", self.seed)
         check_number("duration_s", self.duration_s, low=0.0, low_open=True,
                      high=MAX_DURATION_S)
         if not 100.0 <= self.physics_rate_hz <= 10_000.0:

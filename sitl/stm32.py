@@ -74,10 +74,6 @@ class Stm32:
                 self.on_pose(received_pose(frame))
         return pwm
 
-    @property
-    def crashed(self) -> bool:
-        return self.app.commander.phase == "crashed"
-
 
 def received_pose(f: dict) -> PosePrediction:
     """A SUBJECT_POSE frame's fields as the log has them: ns, the model's name, no NaN pitch."""

@@ -35,11 +35,11 @@ this file: ~3 s of one core, said in one line on stderr), and loads in ~0.2 s ot
 from __future__ import annotations
 
 import math
-import sys
 
 import numba
 import numpy as np
-from numba.core import event
+
+from link.compile_notice import announce_compiles
 
 #: physicalConstants.h GRAVITY_MAGNITUDE (m/s²), the firmware's value.
 GRAVITY = 9.81
@@ -65,23 +65,9 @@ def _kernel(function):
     return numba.njit(cache=True, error_model="numpy")(function)
 
 
-class _CompileNotice(event.Listener):
-    """One line on stderr when this process first compiles (rather than loads) one of these
-    kernels, so that the pause reads as compilation, not a hang."""
-
-    announced = False
-
-    def on_start(self, ev: event.Event) -> None:
-        if not self.announced and ev.data["dispatcher"].py_func.__module__ == __name__:
-            self.announced = True
-            print(f"{__name__}: compiling the EKF's kernels (once after an install or a "
-                  "change, ~3 s)", file=sys.stderr, flush=True)
-
-    def on_end(self, ev: event.Event) -> None:
-        pass
-
-
-event.register("numba:compile", _CompileNotice())
+# The pause of a first compile is said in one line on stderr (module docstring).
+announce_compiles(__name__, f"{__name__}: compiling the EKF's kernels (once after an install "
+                            "or a change, ~3 s)")
 
 
 # -- quaternion helpers (flight.estimator.quaternion's formulas) ----------------------------

@@ -29,12 +29,11 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
-import sys
 from pathlib import Path
 
 import numba
-from numba.core import event
-from tqdm import tqdm
+
+from link.compile_notice import announce_compiles
 
 USER_CACHE_DIR = (Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
                   / "statefly" / "numba")
@@ -95,41 +94,10 @@ def kernel(function):
     return compiled
 
 
-class _CompileNotice(event.Listener):
-    """Prints one line when this process first compiles (rather than loads) one of the
-    kernels: the pause that follows is compilation, not a hang. On a terminal a bar then
-    counts the kernels compiled (a kernel compiles the kernels it calls first)."""
-
-    def __init__(self) -> None:
-        self.announced = False
-        self._bar: tqdm | None = None
-        self._done: set[int] = set()
-
-    @staticmethod
-    def _ours(ev: event.Event) -> bool:
-        module = getattr(ev.data["dispatcher"].py_func, "__module__", None) or ""
-        return module.startswith(__package__ + ".")
-
-    def on_start(self, ev: event.Event) -> None:
-        if self.announced or not self._ours(ev):
-            return
-        self.announced = True
-        print(f"{__package__}: compiling the renderer's kernels (once after an install "
-              f"or a change, 20-50 s; cached in {_CACHE_DIR})", file=sys.stderr, flush=True)
-        prune_stale(_CACHE_DIR)
-        if sys.stderr.isatty():
-            self._bar = tqdm(total=len(_KERNELS), unit="kernel", desc="compiling",
-                             leave=False, file=sys.stderr)
-
-    def on_end(self, ev: event.Event) -> None:
-        bar = self._bar
-        if bar is None or not self._ours(ev) or id(ev.data["dispatcher"]) in self._done:
-            return
-        self._done.add(id(ev.data["dispatcher"]))
-        bar.update(1)
-        if len(self._done) == bar.total:
-            bar.close()
-            self._bar = None
-
-
-event.register("numba:compile", _CompileNotice())
+# The pause of a first compile is said on stderr, with a bar of the kernels on a terminal;
+# the first compile also prunes older sources' caches (module docstring).
+announce_compiles(
+    __package__,
+    f"{__package__}: compiling the renderer's kernels (once after an install or a change, "
+    f"20-50 s; cached in {_CACHE_DIR})",
+    kernels=_KERNELS, on_first=lambda: prune_stale(_CACHE_DIR))
