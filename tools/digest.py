@@ -4,8 +4,9 @@
 bytes, in log-time order); the metadata (which carries the git revision and the command)
 is left out, so the same flight flown from two revisions has the same digest exactly when
 every message is the same. Flights are bit-identical only on one machine with one set of
-libraries (kernels differ between CPUs), so a recorded digest is filed under
-``machine_fingerprint()``.
+libraries: a recorded digest is filed under ``machine_fingerprint()``, a hash of what
+still changes flights between machines (:func:`machine_key`: the architecture, AVX2, the
+Python and the libraries; not the CPU model, since the node pins its kernels to AVX2).
 
     python -m tools.digest LOG.mcap [LOG.mcap ...]     # one JSON object per log
 """
@@ -38,23 +39,42 @@ def log_digest(log: FlightLog) -> dict[str, str]:
     return {"*": total.hexdigest(), **{t: h.hexdigest() for t, h in sorted(hashes.items())}}
 
 
-def machine_fingerprint() -> str:
-    """The CPU (model and feature flags), the Python and the flight libraries' versions,
-    hashed: two machines with the same fingerprint fly a seed to the same log."""
-    cpu = platform.processor()
+def has_avx2() -> bool:
+    """Whether this CPU has AVX2 (``/proc/cpuinfo``'s flags, else numpy's CPU features)."""
     try:
         info = Path("/proc/cpuinfo").read_text()
-        cpu = next((line for line in info.splitlines() if line.startswith("model name")), cpu)
-        cpu += next((line for line in info.splitlines() if line.startswith("flags")), "")
     except OSError:
-        pass
-    versions = []
+        info = ""
+    flags = next((line for line in info.splitlines() if line.startswith("flags")), None)
+    if flags is not None:
+        return "avx2" in flags.split(":", 1)[-1].split()
+    try:
+        from numpy._core._multiarray_umath import __cpu_features__ as features
+    except ImportError:   # numpy 1.x
+        from numpy.core._multiarray_umath import __cpu_features__ as features
+    return bool(features.get("AVX2"))
+
+
+def machine_key() -> dict[str, str]:
+    """What still changes a flight from one machine to another: the CPU architecture,
+    whether it has AVX2, the Python and the flight libraries' versions. Not the CPU's model
+    or its other features: the node pins torch's kernels to AVX2
+    (:mod:`perception.node.isa`) and the rest fly the same bits on any AVX2 CPU
+    (docs/results.md §Identical across machines)."""
+    key = {"machine": platform.machine(), "avx2": str(has_avx2()),
+           "python": platform.python_version()}
     for name in FLIGHT_LIBRARIES:
         try:
-            versions.append(f"{name}={importlib.metadata.version(name)}")
+            key[name] = importlib.metadata.version(name)
         except importlib.metadata.PackageNotFoundError:
-            versions.append(f"{name}=absent")
-    text = "\n".join([platform.machine(), cpu, platform.python_version(), *versions])
+            key[name] = "absent"
+    return key
+
+
+def machine_fingerprint() -> str:
+    """:func:`machine_key`, hashed: two machines with the same fingerprint fly a seed to
+    the same log."""
+    text = "\n".join(f"{k}={v}" for k, v in machine_key().items())
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
