@@ -2,7 +2,7 @@
 predictions of the target's pose in the drone's ``base`` frame.
 
 Pure functions of numpy arrays (no log reading, no torch, no MCAP), so that the world's
-summary (``sitl.world``), the flight-log tools (``tools.flightlog``, ``tools.hold``) and
+summary (``sitl.world``), the flight-log tools (``tools.flightlog``) and
 the held-out evaluation (``perception.evaluate``) all compute the same numbers.
 
 **Poses** are (x, y, z, phi) of the target in the drone's ``base`` frame: m, m, m, rad, in

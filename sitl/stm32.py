@@ -26,7 +26,7 @@ from link.wire import SimWire
 from log.messages import PosePrediction
 from sitl.linklog import TappedEnd
 from sitl.scenario import Scenario
-from sitl.sensors import FlowSample, ImuSample, RangeSample
+from sitl.sensors import FlowReading, ImuSample, RangeReading
 
 #: Unix time at simulated t = 0, for deterministic signing timestamps: 2026-01-01.
 SIM_EPOCH_UNIX_NS = 1_767_225_600 * 1_000_000_000
@@ -60,8 +60,8 @@ class Stm32:
         # The sensor samples are flight.messages readings already (sitl.sensors), so they
         # go to the app's own inputs as they are: no copy and no extra call per sample.
         self.imu: Callable[[ImuSample], None] = self.app.imu
-        self.flow: Callable[[FlowSample], None] = self.app.flow
-        self.range: Callable[[RangeSample], None] = self.app.range
+        self.flow: Callable[[FlowReading], None] = self.app.flow
+        self.range: Callable[[RangeReading], None] = self.app.range
 
     def tick(self, t_ns: int) -> tuple[int, int, int, int]:
         app = self.app

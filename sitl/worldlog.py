@@ -28,7 +28,7 @@ from scene.snapshot import Scene
 from scene.truth import DroneTruth, Vec3
 from sitl.linklog import TappedEnd
 from sitl.scene_markers import scene_update
-from sitl.sensors import FlowSample, ImuSample, RangeSample
+from sitl.sensors import FlowReading, ImuSample, RangeReading
 from sitl.testpilot import TestPilot
 
 IDENTITY_Q = (1.0, 0.0, 0.0, 0.0)
@@ -74,11 +74,11 @@ class WorldLog:
                 [b.t_ns for b in batch], [b.gyro for b in batch], [b.accel for b in batch]))
             batch.clear()
 
-    def flow(self, t_ns: int, sample: FlowSample) -> None:
+    def flow(self, t_ns: int, sample: FlowReading) -> None:
         self._write("/sensors/flow", t_ns, lm.FlowSample(t_ns, sample.dpixel_x, sample.dpixel_y,
                                                          sample.dt_s))
 
-    def range(self, t_ns: int, sample: RangeSample | None) -> None:
+    def range(self, t_ns: int, sample: RangeReading | None) -> None:
         """A ToF reading, or none (out of range: ``distance_m`` null)."""
         self._write("/sensors/range", t_ns, lm.RangeSample(
             t_ns, None if sample is None else sample.distance_m))

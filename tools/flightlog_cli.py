@@ -28,8 +28,7 @@ from tqdm import tqdm
 from link import argtypes
 from log.reader import FlightLog, LogError, open_log
 from perception.node.model_names import BASELINE, NEW
-from tools import hold
-from tools.flightlog import FlightlogError
+from tools.flightlog import FlightlogError, hold
 from tools.flightlog.compare import compare
 from tools.flightlog.csvexport import CSV_RATE_HZ, export_csv
 from tools.flightlog.figure import FIGURE_PX, render_figure

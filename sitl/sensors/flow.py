@@ -88,13 +88,6 @@ class FlowConfig:
             raise ValueError(f"max_tilt_rad must be in (0, pi/2], got {self.max_tilt_rad}")
 
 
-#: Accumulated flow over ``dt_s``, in body-aligned axes (see module docstring): what the
-#: STM32 reads, so ``flight.messages.FlowReading`` itself (``t_ns`` the simulated time of
-#: the read, ``dpixel_x``/``dpixel_y`` counts — whole numbers when quantised — and
-#: ``dt_s`` the accumulation interval in s), handed to the STM32 without a copy.
-FlowSample = FlowReading
-
-
 class Flow:
     """The flow sensor with its own noise stream; all randomness comes from ``rng``, which
     is the sensor's own (its draws are taken ahead, ``sitl.sensors.noise``)."""
@@ -107,10 +100,15 @@ class Flow:
         self._cos_max_tilt = math.cos(config.max_tilt_rad)
 
     def sample(self, t_ns: int, truth: DroneTruth, height_over_floor_m: float,
-               dt_s: float) -> FlowSample | None:
+               dt_s: float) -> FlowReading | None:
         """Flow counts accumulated over the ``dt_s`` ending at ``t_ns``, or None.
 
         ``height_over_floor_m`` is the sensor's vertical height above the (flat) floor.
+        The reading is in body-aligned axes (see module docstring) and is what the STM32
+        reads, so ``flight.messages.FlowReading`` itself (``t_ns`` the simulated time of
+        the read, ``dpixel_x``/``dpixel_y`` counts — whole numbers when quantised — and
+        ``dt_s`` the accumulation interval in s), handed to the STM32 without a copy.
+        (The log's ``log.messages.FlowSample`` is what the world logs of it.)
         """
         cfg = self._config
         h = height_over_floor_m
@@ -134,4 +132,4 @@ class Flow:
         if cfg.quantise:
             nx = float(round(nx))
             ny = float(round(ny))
-        return FlowSample(t_ns, nx, ny, dt_s)
+        return FlowReading(t_ns, nx, ny, dt_s)

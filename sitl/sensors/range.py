@@ -77,12 +77,6 @@ class RangeConfig:
             1.0 + math.exp(self.noise_exp_coeff_per_m * (distance_m - self.noise_point_a_m)))
 
 
-#: One ToF reading, distance along the sensor's axis to the floor: what the STM32 reads,
-#: so ``flight.messages.RangeReading`` itself (``t_ns`` the simulated time of the read,
-#: ``distance_m`` in m, whole millimetres when quantised), handed over without a copy.
-RangeSample = RangeReading
-
-
 class Range:
     """The ToF sensor with its own noise stream; all randomness comes from ``rng``, which
     is the sensor's own (its draws are taken ahead, ``sitl.sensors.noise``)."""
@@ -94,9 +88,16 @@ class Range:
         self._noise = NormalStream(rng)
 
     def sample(self, t_ns: int, truth: DroneTruth,
-               height_over_floor_m: float) -> RangeSample | None:
+               height_over_floor_m: float) -> RangeReading | None:
         """The reading at ``t_ns``, or None; ``height_over_floor_m`` is the sensor's
-        vertical height above the floor (m)."""
+        vertical height above the floor (m).
+
+        The reading is the distance along the sensor's axis to the floor, what the STM32
+        reads, so ``flight.messages.RangeReading`` itself (``t_ns`` the simulated time of
+        the read, ``distance_m`` in m, whole millimetres when quantised), handed over
+        without a copy. (The log's ``log.messages.RangeSample`` is what the world logs of
+        it.)
+        """
         cfg = self._config
         _, x, y, _ = truth.quaternion
         r22 = 1.0 - 2.0 * (x * x + y * y)
@@ -108,4 +109,4 @@ class Range:
         measured = d + cfg.noise_std_m(d) * self._noise.draw()
         if cfg.quantise:
             measured = round(measured * 1000.0) / 1000.0
-        return RangeSample(t_ns, measured)
+        return RangeReading(t_ns, measured)

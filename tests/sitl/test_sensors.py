@@ -15,12 +15,12 @@ from sitl.config import ConfigError, from_dict
 from sitl.sensors import (
     Flow,
     FlowConfig,
-    FlowSample,
+    FlowReading,
     Imu,
     ImuConfig,
     Range,
     RangeConfig,
-    RangeSample,
+    RangeReading,
 )
 from sitl.sensors.noise import NormalStream
 
@@ -193,7 +193,7 @@ def test_flow_quantises_to_whole_counts():
     assert flow_counts(cfg, truth(velocity=(1.0, 0.0, 0.0))) == (5.0, 0.0)       # 4.88
     assert flow_counts(cfg, truth(velocity=(0.0, -0.5, 0.0))) == (0.0, -2.0)     # -2.44
     s = Flow(FlowConfig(), rng(1)).sample(0, truth(velocity=(0.3, 0.2, 0.0)), 0.7, 0.01)
-    assert isinstance(s, FlowSample) and s.dpixel_x.is_integer() and s.dpixel_y.is_integer()
+    assert isinstance(s, FlowReading) and s.dpixel_x.is_integer() and s.dpixel_y.is_integer()
 
 
 @pytest.mark.parametrize("cfg, t, h, valid", [
@@ -285,7 +285,7 @@ def test_range_measured_std_grows_with_distance(distance):
 def test_range_quantises_to_millimetres():
     s = Range(RangeConfig(noise_std_a_m=0.0), rng(0)).sample(
         7, truth(euler=(0.0, math.radians(45), 0.0)), 1.0)
-    assert s == RangeSample(7, 1.414)
+    assert s == RangeReading(7, 1.414)
     noisy = [Range(RangeConfig(), rng(seed)).sample(0, truth(), 1.0) for seed in range(50)]
     assert all(abs(r.distance_m * 1000 - round(r.distance_m * 1000)) < 1e-9 for r in noisy)
     assert len({r.distance_m for r in noisy}) > 3

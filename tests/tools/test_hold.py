@@ -10,7 +10,7 @@ import pytest
 from log import foxglove, schemas
 from log.reader import open_log
 from tests.tools.flightlog_helpers import MS, Q0, flight_meta, run_json, write_log
-from tools import hold
+from tools.flightlog import hold
 from tools.flightlog_cli import main
 
 YAW_PI = (0.0, 0.0, 0.0, 1.0)   # (w, x, y, z): facing −x

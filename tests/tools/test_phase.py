@@ -19,7 +19,7 @@ from tests.tools.flightlog_helpers import (
     truth,
     write_log,
 )
-from tools import hold
+from tools.flightlog import hold
 from tools.flightlog.events import PHASE_TOPIC, Timeline
 from tools.flightlog.meta import read_meta
 

@@ -1,6 +1,6 @@
 """Flight-log analysis: what one StateFly flight log holds, the MAE of its predictions,
-groups of flights, the paper's in-field figure, the paired model comparison, exports
-(the ``flightlog`` command, :mod:`tools.flightlog_cli`).
+groups of flights, the follow quality, the paper's in-field figure, the paired model
+comparison, exports (the ``flightlog`` command, :mod:`tools.flightlog_cli`).
 
 One module per job:
 
@@ -10,6 +10,7 @@ One module per job:
 :mod:`.events`             /events and /mission/phase: the CNN enable, crashes
 :mod:`.mae`                predictions against the truth, per flight and grouped
 :mod:`.compare`            the paired model comparison (Wilcoxon signed-rank)
+:mod:`.hold`               follow quality: reach, steady error, orbit, crashes (``flightlog hold``)
 :mod:`.text`               the text tables of mae and compare
 :mod:`.follow`             drone against target over time: the figure's curves
 :mod:`.figure`             drawing the in-field figure
