@@ -31,8 +31,11 @@ change a flight. Each library reads its variable once, at its first use, which i
 this must run before torch does any work (importing torch first is harmless, running a
 convolution first is not).
 
-Cost (docs/speed.md §Benchmark): int8 inference ~0.12 → see docs/speed.md; the GAP8's
-modelled 20.8 ms a frame is what the flight sees, so only the wall time of a run moves.
+Cost (docs/speed.md §The AVX2 pin): on the AVX-512 VNNI host measured, int8 inference
+went from ~0.16-0.31 to ~0.44-0.45 ms a frame (AVX2 has no VNNI int8 dot product) and
+float from ~0.61-0.65 to ~0.76-0.81 ms, still 45x under the GAP8's modelled 20.8 ms, which
+is what a flight sees: only a run's wall time moves. Training and dataset generation
+import the node's models, so they run capped too (and reproduce across machines as well).
 """
 
 from __future__ import annotations
