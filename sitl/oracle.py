@@ -1,11 +1,15 @@
-"""A truth-fed GAP8: sends the subject's true pose over the link as a CNN would.
+"""The oracle GAP8 (``model = "oracle"``): what plays the GAP8 in place of the CNN node,
+sending the true head pose, in the drone's ``base`` frame, over the link.
 
-Scaffolding for flying ``follow`` missions before the perception node exists (and a
-reference for it): every camera frame it computes the true head pose in the drone's
-``base`` frame at the capture time and, one frame later (the GAP8 computes while the next
-frame is captured; 21 ms ≈ its 20.8 ms inference), sends it as STATEFLY_SUBJECT_POSE over
-the wire, with the capture time as the STM32 knows it. It never sees ``flight/`` state:
-only the world's truth, and it talks to the STM32 only through link bytes.
+The reference the CNN models are measured against (its MAE is float32 rounding only) and
+the GAP8 of the flight stack's own follow tests, with no node process and no rendering:
+every camera frame (the world's camera task calls :meth:`OracleGap8.frame` instead of
+rendering an image) it computes the true base pose (x, y, z, phi: m, m, m, rad) of the
+head at the capture time and, one frame later (the GAP8 computes while the next frame is
+captured; 21 ms ≈ its 20.8 ms inference), sends it as STATEFLY_SUBJECT_POSE over the
+wire, with the capture time as the STM32 knows it and no pitch input (NaN). It never sees
+``flight/`` state: only the world's truth, and it talks to the STM32 only through link
+bytes (the world sends its heartbeat).
 """
 
 from __future__ import annotations

@@ -51,10 +51,14 @@ Schema (every table and key optional; defaults are the Crazyflie's and the paper
                                    # moved on a sustained turn; flight/facing.py) or
                                    # "direct" (the Frontnet app: every phi as it comes)
 
-    [log]
-    truth_rate_hz = 100.0          # /truth/*, /tf, /control/motors
+    [log]                          # LogSetup: what the flight log keeps
+    truth_rate_hz = 100.0          # /truth/*, /tf, /control/*, /estimate/state,
+                                   # /follow/target
     scene_rate_hz = 10.0           # /scene (the person moves; the room is sent each time)
     imu_batch = 10                 # IMU samples per /sensors/imu message
+    camera_every = 10              # /camera/image: every Nth camera frame (1: all 47.6/s,
+                                   # 0: none); only rendered frames, so none with the
+                                   # oracle GAP8; `sitl run --camera-log` overrides it
 
 Unknown keys and bad values are errors naming the key (:class:`sitl.config.ConfigError`).
 """
