@@ -7,7 +7,7 @@ renderer then turns into arrays; here the posture's local body (the same cached
 applied to all the poses together with numpy. The arithmetic is `subject._pose_body`'s,
 operation for operation (IEEE double, the same order; the cosines and sines from `math`),
 so the arrays are bit for bit those of ``render``'s own preparation of ``body(spec,
-pose)`` (tests/sitl/test_body_batch.py). World frame, metres, radians.
+pose)`` (tests/scene/test_body_batch.py). World frame, metres, radians.
 """
 
 from __future__ import annotations

@@ -116,7 +116,7 @@ def camera_poses(drone_positions: np.ndarray, drone_quaternions: np.ndarray,
                  config: CameraConfig = DEFAULT_CAMERA) -> list[CameraPose]:
     """`camera_pose` of n drones (positions (n, 3), quaternions (n, 4)) at once: the same
     products, stacked (numpy's matmul makes each one as for a single matrix), so the same
-    poses bit for bit (tests/sitl/test_render.py)."""
+    poses bit for bit (tests/scene/test_render.py)."""
     w, x, y, z = np.asarray(drone_quaternions, float).T
     # quat_to_matrix's arithmetic, element by element over the arrays: (3, 3, n) → (n, 3, 3).
     r_world_body = np.ascontiguousarray(np.moveaxis(np.array(quat_to_matrix((w, x, y, z))),

@@ -1,7 +1,7 @@
 """Convex polygons filled as OpenCV fills them, compiled (numba, `scene.kernels.jit`).
 
 ``fill_convex`` fills exactly the pixels ``cv2.fillConvexPoly(img, points, value,
-cv2.LINE_8, shift=SHIFT)`` fills (tests/sitl/test_render_kernels.py): the outline by OpenCV's
+cv2.LINE_8, shift=SHIFT)`` fills (tests/scene/test_render_kernels.py): the outline by OpenCV's
 fixed-point line walk (16 fractional bits, `_line`, clipped by `_clip_line` as
 ``cv2.clipLine`` clips), then each row between the left and right edges. Integer division
 rounds toward zero there, as in C (`_div`). ``convex_hull`` gives a hull that fills as

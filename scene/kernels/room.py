@@ -3,7 +3,7 @@
 ``cv2.fillConvexPoly`` fills it and its texture mapped by the plane's homography. The
 texture is sampled bilinearly with the border replicated, as ``cv2.warpPerspective(...,
 INTER_LINEAR, BORDER_REPLICATE)`` samples it, in double precision (OpenCV 5 interpolates
-without its older 1/32-texel table too: the two agree within 1e-6, tests/sitl/test_render_kernels.py).
+without its older 1/32-texel table too: the two agree within 1e-6, tests/scene/test_render_kernels.py).
 """
 
 from __future__ import annotations

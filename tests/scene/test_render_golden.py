@@ -3,10 +3,10 @@ side view up close, kneeling from above, a back view in a random-look room, the 
 cutting the face and the hands, the room alone from a corner and from the floor), their
 linear images and the sensor's 8-bit frames for a fixed noise seed, as the OpenCV renderer
 of commit 0b3eb20 drew them (tests/data/golden_frames.npz, written by running this file:
-``python -m tests.sitl.test_render_golden``).
+``python -m tests.scene.test_render_golden``).
 
 Tolerances. The compiled renderer fills the same pixels as OpenCV did (its polygon fill
-is OpenCV's, tests/sitl/test_render_kernels.py), so differences can only come from float
+is OpenCV's, tests/scene/test_render_kernels.py), so differences can only come from float
 rounding: the texture interpolation (OpenCV's float32 against the kernel's double with
 float32 weights; 1e-7 measured) and the order of sums in the geometry. The linear image
 may differ by 1e-6: at most 4e-4 grey levels before the sensor rounds (255 × exposure

@@ -394,7 +394,7 @@ def test_not_an_mcap_file_is_a_one_line_log_error(tmp_path):
 _CHILD = """
 import sys
 from log.writer import FlightLogWriter
-from tests.sitl.test_logwriter import META, MS, SAMPLES
+from tests.log.test_logwriter import META, MS, SAMPLES
 path, seconds, report_every_ms = sys.argv[1], float(sys.argv[2]), int(sys.argv[3])
 topics = list(SAMPLES)
 log = FlightLogWriter(path, META)
