@@ -30,8 +30,9 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from perception.node.channel import NodeConfig
+from perception.node.model_names import ORACLE
 from sitl.clock import Task
+from sitl.flightspec import FlightSpec
 from sitl.gap8 import NodeProcess
 from sitl.scenario import load_scenario
 from sitl.world import World
@@ -45,8 +46,8 @@ ANCHORS = "PX4 lockstep SITL 6-10x, gym-pybullet-drones ~16x, no camera (docs/re
 def _kneel_world(duration_s: float, node: NodeProcess | None, log_path: Path) -> World:
     """The kneel flight, ``duration_s`` long, with ``node`` as its GAP8 (None: the oracle)."""
     scenario = replace(load_scenario("kneel"), duration_s=duration_s)
-    perception = NodeConfig(seed=scenario.seed) if node is not None else None
-    return World(scenario, log_path, perception=perception, node=node)
+    return World(FlightSpec(scenario, "stateful" if node is not None else ORACLE), log_path,
+                 node=node)
 
 
 def _flight_wall(duration_s: float, node: NodeProcess | None, log_dir: Path) -> float:

@@ -35,6 +35,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from sitl.airframe import Airframe
+from sitl.flightspec import FlightSpec
 from sitl.scenario import DroneStart, load_scenario
 from sitl.world import World
 
@@ -72,7 +73,7 @@ def _world(duration_s: float, pilot: str | None, folder: Path) -> float:
     scenario = load_scenario("hover")
     if pilot is None:
         scenario = replace(scenario, drone=DroneStart(position_m=(0.0, 0.0, 0.5)))
-    world = World(scenario, folder / "bench.mcap", pilot=pilot)
+    world = World(FlightSpec(scenario, pilot=pilot), folder / "bench.mcap")
     return world.run(duration_s).wall_s
 
 
@@ -81,7 +82,7 @@ def _follow_difference(duration_s: float, folder: Path) -> float:
     that scenario (oracle GAP8, full log), the longer minus the shorter."""
     walls = []
     for length_s in (duration_s, 2.0 * duration_s):
-        world = World(load_scenario("kneel"), folder / "follow.mcap")
+        world = World(FlightSpec(load_scenario("kneel")), folder / "follow.mcap")
         walls.append(world.run(length_s).wall_s)
     return walls[1] - walls[0]
 

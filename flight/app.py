@@ -24,6 +24,7 @@ import math
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
+from flight import rates
 from flight.commander import Commander, Event, FailsafeConfig, MissionPlan
 from flight.controller.cascade import CascadeController
 from flight.controller.gains import ControllerGains
@@ -42,8 +43,10 @@ from flight.mixer import mix
 from link.dialect import statefly as mavlink
 from link.endpoint import Endpoint
 
-SLOW_PERIOD_NS = 10_000_000   # 100 Hz: estimator prediction, commander, link
-CONTROL_PERIOD_NS = 2_000_000  # 500 Hz: attitude and rate loops, mixer
+# One period for the estimator's prediction, the commander and the link (flight.rates).
+assert rates.ESTIMATOR_HZ == rates.COMMANDER_HZ
+SLOW_PERIOD_NS = rates.period_ns(rates.COMMANDER_HZ)
+CONTROL_PERIOD_NS = rates.period_ns(rates.ATTITUDE_HZ)  # attitude and rate loops, mixer
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,7 @@ import shlex
 import signal
 import sys
 import time
-from dataclasses import asdict, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from link import argtypes
@@ -99,24 +99,14 @@ def _cut_window(text: str) -> tuple[float, float]:
     return start, end
 
 
-def _default_log_path(scenario, model: str) -> Path:
-    stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+def _default_log_path(spec) -> Path:
+    """flights/STAMP_SCENARIO_MODEL_sSEED.mcap (the model as the log names it)."""
     from sitl.gap8 import model_label
 
-    return FLIGHTS_DIR / f"{stamp}_{scenario.name}_{model_label(model)}_s{scenario.seed}.mcap"
-
-
-def _perception(args: argparse.Namespace, scenario):
-    """The node's configuration (None: the truth-fed oracle GAP8 or no GAP8 at all)."""
-    from perception.node.channel import NodeConfig
-    from perception.node.model_names import ORACLE
-    from sitl.gap8 import NAMED_MODELS
-
-    if args.model == ORACLE or scenario.mission.kind != "follow":
-        return None
-    if args.model not in NAMED_MODELS and not Path(args.model).exists():
-        raise ConfigError(f"--model: {args.model}: no such model file or run directory")
-    return NodeConfig(model=args.model, int8=args.int8, seed=scenario.seed)
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+    scenario = spec.scenario
+    return (FLIGHTS_DIR
+            / f"{stamp}_{scenario.name}_{model_label(spec.model)}_s{scenario.seed}.mcap")
 
 
 def _print_summary(summary) -> None:
@@ -139,11 +129,24 @@ def _print_summary(summary) -> None:
     print(f"  log: {summary.log} ({summary.messages} messages)")
 
 
-def cmd_run(args: argparse.Namespace) -> int:
-    from sitl.gap8 import NodeProcess
+@dataclass(frozen=True)
+class RunOptions:
+    """How `sitl run` flies and reports a flight: the log's path, whether it may replace an
+    existing file, wall-clock pacing, JSON output."""
 
-    scenario = _link_faults(args, _scenario(args))
-    perception = _perception(args, scenario)
+    out: Path
+    force: bool = False
+    realtime: bool = False
+    json: bool = False
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from sitl.flightspec import flight_spec, start_node
+
+    spec = flight_spec(_link_faults(args, _scenario(args)), args.model, int8=args.int8,
+                       kill_node_at_s=args.kill_node_at)
+    options = RunOptions(out=Path(args.out) if args.out else _default_log_path(spec),
+                         force=args.force, realtime=args.realtime, json=args.json)
     # Ctrl-C and SIGTERM, from here to the end, only ask the flight to stop: it ends after
     # the tick in progress and the log is closed whole and kept, however many arrive.
     received: list[int] = []
@@ -151,9 +154,9 @@ def cmd_run(args: argparse.Namespace) -> int:
                 for signum in (signal.SIGINT, signal.SIGTERM)}
     # The node's start-up (torch, the model) is the command's longest: it starts before
     # the world's own imports (the flight stack, JSBSim) so that the two overlap.
-    node = NodeProcess() if perception is not None else None
+    node = start_node(spec)
     try:
-        return _run_flight(args, scenario, perception, node, stop=received.__len__)
+        return _run_flight(spec, options, node, stop=received.__len__)
     finally:
         if node is not None:
             node.close()
@@ -163,15 +166,13 @@ def cmd_run(args: argparse.Namespace) -> int:
             signal.signal(signum, signal.SIG_IGN if received else handler)
 
 
-def _run_flight(args: argparse.Namespace, scenario, perception, node,
-                stop=None) -> int:
-    """Fly ``scenario`` with ``node`` (started by the caller, None without a CNN)."""
+def _run_flight(spec, options: RunOptions, node, stop=None) -> int:
+    """Fly ``spec`` with ``node`` (started by the caller, None without a CNN)."""
     from sitl.gap8 import NodeFailed
     from sitl.world import World
 
-    model = perception.model if perception is not None else args.model
-    out = Path(args.out) if args.out else _default_log_path(scenario, model)
-    if out.exists() and not args.force:
+    out = options.out
+    if out.exists() and not options.force:
         raise ConfigError(f"--out: {out} exists; use --force to overwrite it")
     # The flight is written beside the target and renamed over it when it ends (or is
     # interrupted): an existing file is replaced only by a whole new log, and a run
@@ -184,23 +185,19 @@ def _run_flight(args: argparse.Namespace, scenario, perception, node,
         from scene.render import warm_up
 
         warm_up()
-    if scenario.flight.pilot == "flight" and scenario.flight.estimator == "kalman":
+    if spec.flown_by == "flight" and spec.scenario.flight.estimator == "kalman":
         from flight.estimator.ekf import warm_up as warm_up_estimator
 
         warm_up_estimator()
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        world = World(scenario, partial, perception=perception, node=node)
+        world = World(spec, partial, node=node)
     except OSError as exc:
         raise ConfigError(f"cannot write the log {out}: {exc.strerror}") from None
     try:
-        if args.kill_node_at is not None:
-            try:
-                world.kill_node_at(args.kill_node_at)
-            except ValueError as exc:
-                raise ConfigError(f"--kill-node-at: {exc}") from None
         try:
-            summary = world.run(realtime=args.realtime, progress=not args.json, stop=stop)
+            summary = world.run(realtime=options.realtime, progress=not options.json,
+                                stop=stop)
         except NodeFailed as exc:
             raise ConfigError(f"perception node: {exc}") from None
     except KeyboardInterrupt:
@@ -215,7 +212,7 @@ def _run_flight(args: argparse.Namespace, scenario, perception, node,
         raise
     partial.replace(out)
     summary = replace(summary, log=str(out))
-    if args.json:
+    if options.json:
         print(json.dumps(asdict(summary)))
     else:
         _print_summary(summary)

@@ -27,18 +27,16 @@ from scene.subject import SubjectSpec, builtin_subject
 from scene.truth import Vec3
 from sitl.airframe import Airframe, AirframeParams
 from sitl.clock import period_ns
+from sitl.flightspec import FlightSpec, start_node
 from sitl.gap8 import NodeProcess
 from sitl.linklog import TappedEnd
 from sitl.oracle import OracleGap8
-from sitl.scenario import Scenario
 from sitl.sensors import Flow, Imu, Range
 from sitl.stm32 import SIM_EPOCH_UNIX_NS, Stm32
 from sitl.testpilot import TestMission, TestPilot
 
 #: Generator streams spawned from the run seed, in this order (append only).
 RNG_STREAMS = ("imu", "flow", "range", "wire", "perception")
-#: Who flies: the scenario's choice, the flight stack, the test pilot, or nobody.
-PILOTS = ("scenario", "flight", "test", None)
 
 
 @dataclass
@@ -70,18 +68,13 @@ class Components:
     own_node: bool = False
 
 
-def build(scenario: Scenario, pilot: str | None, perception: NodeConfig | None,
-          node: NodeProcess | None, tap_link: bool,
+def build(spec: FlightSpec, node: NodeProcess | None, tap_link: bool,
           head: Callable[[int], tuple[Vec3, float]]) -> Components:
-    """The parts of a flight of ``scenario``. ``pilot``: one of :data:`PILOTS`;
-    ``perception``: the CNN node's configuration (None: the oracle), used only for a
-    follow mission flown by the flight stack, with ``node`` or a node started here
+    """The parts of the flight ``spec``: its CNN node is ``node`` or one started here
     (``own_node``; it is not reset yet: the world does that last); ``tap_link``: keep the
     UART's bytes for the log; ``head``: the subject's head (world, m) and facing yaw (rad)
     at a time (ns), for the test pilot's follow mission."""
-    if pilot not in PILOTS:
-        raise ValueError(f"pilot must be one of {PILOTS}, got {pilot!r}")
-    pilot = scenario.flight.pilot if pilot == "scenario" else pilot
+    scenario, pilot = spec.scenario, spec.flown_by
     rngs = dict(zip(RNG_STREAMS, (np.random.default_rng(s) for s in
                                   np.random.SeedSequence(scenario.seed).spawn(len(RNG_STREAMS)))))
     params = AirframeParams()
@@ -103,7 +96,7 @@ def build(scenario: Scenario, pilot: str | None, perception: NodeConfig | None,
     if pilot == "flight":
         parts.stm32 = Stm32(scenario, wire, tap_link=tap_link)
         if scenario.mission.kind == "follow":
-            _add_gap8(parts, perception, node)
+            _add_gap8(parts, spec, node)
     elif pilot == "test":
         parts.pilot = TestPilot(params)
         parts.mission = TestMission(scenario, parts.pilot, head)
@@ -114,12 +107,11 @@ def build(scenario: Scenario, pilot: str | None, perception: NodeConfig | None,
     return parts
 
 
-def _add_gap8(parts: Components, perception: NodeConfig | None,
-              node: NodeProcess | None) -> None:
+def _add_gap8(parts: Components, spec: FlightSpec, node: NodeProcess | None) -> None:
     """The GAP8 of a follow mission: the CNN node, or the truth-fed oracle."""
-    if perception is None:
+    if spec.node_config is None:
         parts.oracle = OracleGap8(parts.gap8)
         return
-    parts.perception = perception
+    parts.perception = spec.node_config
     parts.own_node = node is None
-    parts.node = NodeProcess() if node is None else node
+    parts.node = start_node(spec) if node is None else node

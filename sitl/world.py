@@ -50,10 +50,10 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from flight import rates
 from flight.commander import Event
 from log import schemas
 from log.messages import MissionPhase, PosePrediction
-from perception.node.channel import NodeConfig
 from perception.node.model_names import ORACLE
 from scene.camera import DEFAULT_CAMERA, camera_pose
 from scene.render import render
@@ -64,9 +64,9 @@ from scene.truth import DroneTruth, Vec3
 from sitl import components, scoring
 from sitl.clock import LockstepClock, period_ns
 from sitl.crash import obstacle_hit, tipped_over
+from sitl.flightspec import FlightSpec
 from sitl.gap8 import Gap8Bridge, NodeProcess
 from sitl.mission import FOLLOW_DISTANCE_M, MissionPhases, follow_target
-from sitl.scenario import Scenario
 from sitl.summary import FlightSummary, PredictionErrors, link_errors
 from sitl.worldlog import WorldLog
 
@@ -104,18 +104,15 @@ def _interrupts_between_ticks(received: list[int]):
 
 
 class World:
-    """One flight. ``pilot``: "scenario" (its ``[flight] pilot``), "flight", "test" or
-    None; ``perception``: the CNN node's configuration for a follow mission flown by the
-    flight stack (None: the truth-fed oracle GAP8); ``node``: a running node process to
-    use (kept open afterwards), else the world starts one and closes it at the end."""
+    """One flight, as its :class:`sitl.flightspec.FlightSpec` says. ``node``: a running
+    perception node process to use (kept open afterwards), else the world starts one when
+    the spec needs it and closes it at the end."""
 
-    def __init__(self, scenario: Scenario, log_path: str | Path | None = None,
-                 metadata: dict | None = None, pilot: str | None = "scenario",
-                 perception: NodeConfig | None = None, node: NodeProcess | None = None) -> None:
-        self.scenario = scenario
+    def __init__(self, spec: FlightSpec, log_path: str | Path | None = None,
+                 node: NodeProcess | None = None) -> None:
+        scenario = self.scenario = spec.scenario
         self.clock = LockstepClock(period_ns(scenario.physics_rate_hz))
-        parts = components.build(scenario, pilot, perception, node, log_path is not None,
-                                 self._head)
+        parts = components.build(spec, node, log_path is not None, self._head)
         self.params, self.airframe = parts.params, parts.airframe
         self.imu, self.flow, self.range = parts.imu, parts.flow, parts.range
         self.subject, self.behaviour = parts.subject, parts.behaviour
@@ -146,13 +143,15 @@ class World:
             self.log = WorldLog(log_path, {
                 "scenario": scenario.to_dict(), "subject": scenario.subject.id,
                 "model": self.model_name, "seed": scenario.seed,
-                "follow_distance_m": FOLLOW_DISTANCE_M, **(metadata or {})},
+                "follow_distance_m": FOLLOW_DISTANCE_M, **spec.metadata},
                 scenario.log.imu_batch)
         if self._perception is not None:
             # Last, so a world that failed to build leaves the node idle: it loads its
             # model while the world finishes; the answer is read at run().
             self._node.reset(self._perception)
         self._add_tasks()
+        if spec.kill_node_at_s is not None:
+            self._kill_node_at(spec.kill_node_at_s)
 
     # -- schedule ---------------------------------------------------------------------------
 
@@ -164,8 +163,8 @@ class World:
         add("physics", step, self._physics)
         if self.stm32 is not None:
             add("stm32", step, self._stm32)
-            add("gap8 link", period_ns(100), self._gap8_link)
-            add("crash check", period_ns(100), self._crash_check)
+            add("gap8 link", rates.period_ns(rates.COMMANDER_HZ), self._gap8_link)
+            add("crash check", rates.period_ns(rates.POSITION_HZ), self._crash_check)
             if self.oracle is not None or self._perception is not None:
                 # Tasks fire on the physics grid: 48 Hz frames would come 20 or 21 ms
                 # apart and the 20 ms ones find the GAP8 still busy (20.8 ms). So the
@@ -174,8 +173,8 @@ class World:
                 add("camera", camera_ns,
                     self._camera if self.oracle is not None else self._camera_frame)
         if self.pilot is not None:
-            add("control", period_ns(500), self._control)
-            add("mission", period_ns(100), self._mission_step)
+            add("control", rates.period_ns(rates.ATTITUDE_HZ), self._control)
+            add("mission", rates.period_ns(rates.COMMANDER_HZ), self._mission_step)
         add("flow", period_ns(s.sensors.flow.rate_hz), self._flow)
         add("range", period_ns(s.sensors.range.rate_hz), self._range)
         if self.log is not None:
@@ -399,7 +398,7 @@ class World:
         if self.log is not None:
             self.log.close()
 
-    def kill_node_at(self, t_s: float) -> None:
+    def _kill_node_at(self, t_s: float) -> None:
         """Fault injection: SIGKILL the perception node at simulated ``t_s`` (the flight
         side must see a link loss and its failsafe act)."""
         if self._perception is None:

@@ -23,6 +23,7 @@ from flight.estimator.factory import ESTIMATORS, make_estimator
 from flight.messages import FlowReading, ImuReading, RangeReading, StateEstimate
 from scene.truth import DroneTruth
 from sitl.clock import period_ns
+from sitl.flightspec import FlightSpec
 from sitl.scenario import Scenario, load_scenario
 from sitl.world import World
 
@@ -42,7 +43,7 @@ def fly(scenario: Scenario, estimators: dict[str, Estimator]
     if scenario.mission.kind not in ("hover", "waypoints"):
         raise ValueError(f"scenario {scenario.name!r}: only hover and waypoints missions "
                          f"fly without a subject, not {scenario.mission.kind!r}")
-    world = World(scenario, None, pilot="test")
+    world = World(FlightSpec(scenario, pilot="test"))
     feed = list(estimators.values())
     truths: list[DroneTruth] = []
     outputs: dict[str, list[StateEstimate | None]] = {name: [] for name in estimators}

@@ -145,7 +145,7 @@ class CascadeController:
                 self._yaw_desired + setpoint.yaw_rate * self._dt, _TAU)
 
         if t_ns >= self._next_outer_ns:
-            # Keep the 100 Hz grid; after a gap, restart it from now.
+            # Keep the outer loop's grid (position_rate_hz); after a gap, restart it from now.
             self._next_outer_ns = max(self._next_outer_ns + self._outer_period_ns, t_ns + 1)
             self._outer(state, yaw, px, py, pz, vx, vy, vz)
 

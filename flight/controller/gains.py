@@ -18,6 +18,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from flight import rates
+
 DEG = math.pi / 180.0       # rad per degree
 PER_DEG = 180.0 / math.pi   # (per degree) → (per radian)
 THRUST_SCALE = 1000.0       # firmware position_controller_pid.c: thrustScale
@@ -68,5 +70,5 @@ class ControllerGains:
     #: matters: a 20 Hz 2nd-order filter costs ~50° at the ~110 rad/s rate crossover and
     #: leaves the roll/pitch rate loops with negative margins.
     rate_d_filter_hz: float = 0.0
-    attitude_rate_hz: float = 500.0
-    position_rate_hz: float = 100.0
+    attitude_rate_hz: float = float(rates.ATTITUDE_HZ)
+    position_rate_hz: float = float(rates.POSITION_HZ)

@@ -50,7 +50,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from sitl.campaign.grid import CampaignGrid, FlightSpec, flight_seed
+from sitl.campaign.grid import CampaignGrid, GridFlight, flight_seed
 from sitl.campaign.manifest import MANIFEST_NAME, Manifest
 from sitl.campaign.report import CampaignReport, format_report, report
 from sitl.campaign.runner import (
@@ -63,7 +63,7 @@ from sitl.campaign.runner import (
 from sitl.config import ConfigError
 
 __all__ = ["MANIFEST_NAME", "CampaignGrid", "CampaignInterrupted", "CampaignOptions",
-           "CampaignReport", "FlightResult", "FlightRunner", "FlightSpec", "RunnerSettings",
+           "CampaignReport", "FlightResult", "FlightRunner", "GridFlight", "RunnerSettings",
            "flight_seed",
            "format_report", "run_campaign"]
 

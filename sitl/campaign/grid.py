@@ -28,7 +28,7 @@ def flight_seed(scenario: str, subject_id: int, flight: int) -> int:
 
 
 @dataclass(frozen=True)
-class FlightSpec:
+class GridFlight:
     """One flight of the grid; ``flight`` is its index within (scenario, model, subject)."""
 
     scenario: str
@@ -118,9 +118,9 @@ class CampaignGrid:
     def cnn_models(self) -> tuple[str, ...]:
         return tuple(m for m in self.models if m != ORACLE)
 
-    def specs(self) -> list[FlightSpec]:
+    def specs(self) -> list[GridFlight]:
         """Every flight, the models of a pair next to each other."""
-        return [FlightSpec(s, m, i, k) for s in self.scenarios for i in self.subject_ids
+        return [GridFlight(s, m, i, k) for s in self.scenarios for i in self.subject_ids
                 for k in range(self.first_flight, self.first_flight + self.flights)
                 for m in self.models]
 

@@ -7,7 +7,7 @@ import json
 import os
 from pathlib import Path
 
-from sitl.campaign.grid import SEED_RULE, CampaignGrid, FlightSpec
+from sitl.campaign.grid import SEED_RULE, CampaignGrid, GridFlight
 from sitl.campaign.runner import FlightResult
 from sitl.config import ConfigError, one_line
 
@@ -17,7 +17,7 @@ MANIFEST_FORMAT = "statefly-campaign/1"
 DONE = ("ok", "crashed")
 
 
-def _pending_entry(spec: FlightSpec) -> dict:
+def _pending_entry(spec: GridFlight) -> dict:
     return {"name": spec.name, "scenario": spec.scenario, "model": spec.model,
             "subject_id": spec.subject_id, "flight": spec.flight, "seed": spec.seed,
             "log": spec.log_name, "status": "pending", "log_bytes": None, "summary": None,
@@ -60,14 +60,14 @@ class Manifest:
                               f"--out, or that campaign's options to resume it")
         return cls(out_dir, campaign, grid, command, entries)
 
-    def is_done(self, spec: FlightSpec) -> bool:
+    def is_done(self, spec: GridFlight) -> bool:
         """Flown (ok or crashed) and its log is there, whole."""
         entry = self.entries[spec.name]
         log = self.out_dir / entry["log"]
         return (entry["status"] in DONE and log.is_file()
                 and log.stat().st_size == entry["log_bytes"])
 
-    def record(self, spec: FlightSpec, result: FlightResult) -> None:
+    def record(self, spec: GridFlight, result: FlightResult) -> None:
         entry = self.entries[spec.name]
         entry.update(status=result.status, log_bytes=result.log_bytes, summary=result.summary,
                      error=result.error)

@@ -15,11 +15,11 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from perception.node.channel import NodeConfig
-from perception.node.model_names import ORACLE
-from sitl.campaign.grid import FlightSpec
+from sitl.campaign.grid import GridFlight
 from sitl.children import watch_parent
 from sitl.config import ConfigError, one_line
+from sitl.flightspec import FlightSpec, flight_spec
+from sitl.flightspec import start_node as start_node_for
 from sitl.gap8 import NodeFailed, NodeProcess
 
 #: How long to wait for a Ray cluster's address to answer (s).
@@ -56,9 +56,9 @@ class FlightRunner:
 
     def __init__(self, settings: RunnerSettings, start_node: bool) -> None:
         self.settings = settings
-        self._node: NodeProcess | None = NodeProcess() if start_node else None
+        self._node: NodeProcess | None = start_node_for() if start_node else None
 
-    def fly(self, spec: FlightSpec) -> FlightResult:
+    def fly(self, spec: GridFlight) -> FlightResult:
         """Fly ``spec``; any error is the flight's result, never raised."""
         from sitl.world import (
             World,  # the flight stack: workers load it, the driver never
@@ -66,13 +66,14 @@ class FlightRunner:
 
         settings = self.settings
         log_path = Path(settings.out_dir) / spec.log_name
-        perception = None if spec.model == ORACLE else NodeConfig(
-            model=spec.model, int8=settings.int8, seed=spec.seed)
+        perception = None
         try:
-            world = World(spec.scenario_config(settings.duration_s, settings.camera_every), log_path,
-                          metadata={"campaign": settings.campaign, "flight": spec.flight},
-                          perception=perception,
-                          node=None if perception is None else self._live_node())
+            flight = flight_spec(spec.scenario_config(settings.duration_s, settings.camera_every),
+                                 spec.model, int8=settings.int8,
+                                 metadata={"campaign": settings.campaign, "flight": spec.flight})
+            perception = flight.node_config
+            world = World(flight, log_path,
+                          node=None if perception is None else self._live_node(flight))
             summary = world.run()
         except Exception as exc:  # noqa: BLE001 - one flight's error must not stop a campaign
             if perception is not None:
@@ -99,10 +100,10 @@ class FlightRunner:
     def close(self) -> None:
         self._drop_node()
 
-    def _live_node(self) -> NodeProcess:
+    def _live_node(self, flight: FlightSpec) -> NodeProcess:
         if self._node is None or not self._node.alive:
             self._drop_node()
-            self._node = NodeProcess()
+            self._node = start_node_for(flight)
         return self._node
 
     def _drop_node(self) -> None:
@@ -128,7 +129,7 @@ def _start_worker(settings: RunnerSettings, start_node: bool, driver_pid: int) -
     multiprocessing.util.Finalize(_worker_runner, _worker_runner.close, exitpriority=10)
 
 
-def _fly_in_worker(spec: FlightSpec) -> FlightResult:
+def _fly_in_worker(spec: GridFlight) -> FlightResult:
     return _worker_runner.fly(spec)
 
 
@@ -148,8 +149,8 @@ def _pool_result(future) -> FlightResult:
         return FlightResult("failed", error=f"worker process: {one_line(exc)}")
 
 
-def local_results(specs: list[FlightSpec], settings: RunnerSettings, workers: int,
-                  start_node: bool) -> Iterator[tuple[FlightSpec, FlightResult]]:
+def local_results(specs: list[GridFlight], settings: RunnerSettings, workers: int,
+                  start_node: bool) -> Iterator[tuple[GridFlight, FlightResult]]:
     """Fly ``specs`` on a pool of ``workers`` processes of this machine."""
     pool = ProcessPoolExecutor(workers, mp_context=_pool_context(), initializer=_start_worker,
                                initargs=(settings, start_node, os.getpid()))
@@ -184,9 +185,9 @@ def _check_reachable(address: str) -> None:
                           f"({exc.strerror or exc})") from None
 
 
-def ray_results(specs: list[FlightSpec], settings: RunnerSettings, workers: int | None,
+def ray_results(specs: list[GridFlight], settings: RunnerSettings, workers: int | None,
                 start_node: bool, address: str | None
-                ) -> Iterator[tuple[FlightSpec, FlightResult]]:
+                ) -> Iterator[tuple[GridFlight, FlightResult]]:
     """Fly ``specs`` on Ray actors (one per worker; default: one per CPU of the cluster),
     connecting to ``address`` or starting a local Ray unless Ray is initialised already."""
     try:

@@ -8,6 +8,7 @@ import pytest
 
 from flight.facing import FacingAnchor, FacingConfig
 from log.reader import open_log
+from sitl.flightspec import FlightSpec
 from sitl.scenario import SubjectSetup, load_scenario
 from sitl.world import World
 
@@ -79,7 +80,7 @@ def _fly(tmp_path, *, facing="anchored", constant_phi=None, keyframes=(), durati
     if keyframes:
         scenario = replace(scenario, subject=SubjectSetup(id=1, keyframes=keyframes))
     out = tmp_path / "flight.mcap"
-    world = World(scenario, out)
+    world = World(FlightSpec(scenario), out)
     world.oracle.constant_phi_rad = constant_phi
     summary = world.run()
     log = open_log(out)

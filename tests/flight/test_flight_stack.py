@@ -9,6 +9,7 @@ import pytest
 
 from link.parser import FrameParser
 from log.reader import open_log
+from sitl.flightspec import FlightSpec
 from sitl.scenario import LinkSetup, load_scenario
 from sitl.world import World
 
@@ -18,7 +19,7 @@ S = 1_000_000_000
 def fly(tmp_path, name, seed=1, **changes):
     scenario = replace(load_scenario(name), seed=seed, **changes)
     out = tmp_path / f"{name}-{seed}.mcap"
-    world = World(scenario, out)
+    world = World(FlightSpec(scenario), out)
     summary = world.run()
     log = open_log(out)
     return world, summary, log

@@ -13,7 +13,7 @@ import pytest
 from log import messages as lm
 from log.reader import open_log
 from log.schemas import SCHEMAS, TOPICS
-from perception.node.channel import NodeConfig
+from sitl.flightspec import FlightSpec
 from sitl.scenario import load_scenario
 from sitl.world import World
 
@@ -77,9 +77,8 @@ def _keys_in_field_order(message: dict, cls: type, where: str) -> None:
 @pytest.mark.parametrize("model", ["oracle", "stateful"])
 def test_every_message_of_a_flight_is_valid_against_its_schema(tmp_path, model):
     scenario = replace(load_scenario("kneel"), duration_s=5.0)
-    perception = None if model == "oracle" else NodeConfig(model=model, seed=scenario.seed)
     out = tmp_path / f"{model}.mcap"
-    World(scenario, out, perception=perception).run()
+    World(FlightSpec(scenario, model), out).run()
     validators = {name: jsonschema.Draft202012Validator(schema)
                   for name, schema in SCHEMAS.items()}
     counts: dict[str, int] = {}

@@ -14,6 +14,7 @@ import pytest
 from log.reader import open_log
 from sitl.scenario import load_scenario
 from sitl.world import World
+from sitl.flightspec import FlightSpec
 from tools.flightlog_cli import main
 
 
@@ -21,7 +22,7 @@ from tools.flightlog_cli import main
 def flight(tmp_path_factory) -> Path:
     """A 15-s oracle kneel flight: ~30 chunks of 0.5 s."""
     out = tmp_path_factory.mktemp("salvage") / "kneel.mcap"
-    World(replace(load_scenario("kneel"), duration_s=15.0), out).run()
+    World(FlightSpec(replace(load_scenario("kneel"), duration_s=15.0)), out).run()
     return out
 
 

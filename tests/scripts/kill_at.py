@@ -9,6 +9,7 @@ import signal
 import sys
 
 from sitl.clock import period_ns
+from sitl.flightspec import FlightSpec
 from sitl.scenario import load_scenario
 from sitl.world import World
 
@@ -16,7 +17,7 @@ from sitl.world import World
 def main() -> None:
     name, seed, kill_at_s, out = sys.argv[1], int(sys.argv[2]), float(sys.argv[3]), sys.argv[4]
     from dataclasses import replace
-    world = World(replace(load_scenario(name), seed=seed), out)
+    world = World(FlightSpec(replace(load_scenario(name), seed=seed)), out)
     world.clock.add_task("kill", period_ns(1 / kill_at_s),
                          lambda t: os.kill(os.getpid(), signal.SIGKILL))
     world.run()

@@ -8,8 +8,8 @@ from dataclasses import replace
 import pytest
 
 from log.reader import open_log
-from perception.node.channel import NodeConfig
 from sitl.cli import main
+from sitl.flightspec import FlightSpec
 from sitl.scenario import LogSetup, load_scenario
 from sitl.world import World
 from tools.digest import log_digest
@@ -19,7 +19,7 @@ def _fly(tmp_path, every: int):
     scenario = load_scenario("kneel")
     scenario = replace(scenario, duration_s=3.0, log=replace(scenario.log, camera_every=every))
     out = tmp_path / f"every{every}.mcap"
-    World(scenario, out, perception=NodeConfig(model="stateful", seed=scenario.seed)).run()
+    World(FlightSpec(scenario, "stateful"), out).run()
     log = open_log(out)
     frames = [t for _, t, _ in log.messages("/camera/image")]
     return frames, log_digest(log)
@@ -55,8 +55,8 @@ def test_a_bad_camera_log_is_one_line_and_exit_2(value, capsys):
 
 
 def test_a_campaign_passes_its_camera_logging_to_every_flight():
-    from sitl.campaign import FlightSpec
+    from sitl.campaign import GridFlight
 
-    spec = FlightSpec("kneel", "stateful", 2, 0)
+    spec = GridFlight("kneel", "stateful", 2, 0)
     assert spec.scenario_config(None).log.camera_every == LogSetup().camera_every
     assert spec.scenario_config(None, 0).log.camera_every == 0

@@ -14,7 +14,7 @@ from sitl.campaign import (
     CampaignGrid,
     CampaignOptions,
     FlightRunner,
-    FlightSpec,
+    GridFlight,
     RunnerSettings,
     flight_seed,
     run_campaign,
@@ -151,15 +151,15 @@ def test_a_runner_keeps_one_node_for_both_models_and_replaces_a_failed_one(tmp_p
     runner = FlightRunner(RunnerSettings(str(tmp_path), "t", 1.0, False), start_node=True)
     try:
         first = runner.node.pid
-        results = [runner.fly(FlightSpec("kneel", m, 1, 0)) for m in ("stateful", "stateless")]
+        results = [runner.fly(GridFlight("kneel", m, 1, 0)) for m in ("stateful", "stateless")]
         assert [(r.status, r.summary["model"]) for r in results] == [
             ("ok", "stateful"), ("ok", "stateless")]
         assert all(r.summary["frames"] > 0 for r in results)   # the node answered
         assert runner.node.pid == first and runner.node.alive
-        bad = runner.fly(FlightSpec("kneel", str(junk), 1, 0))
+        bad = runner.fly(GridFlight("kneel", str(junk), 1, 0))
         assert bad.status == "failed" and bad.error.startswith("perception node: ")
         assert runner.node is None
-        after = runner.fly(FlightSpec("kneel", "stateful", 1, 1))
+        after = runner.fly(GridFlight("kneel", "stateful", 1, 1))
         assert after.status == "ok" and runner.node.pid != first
     finally:
         runner.close()

@@ -15,8 +15,8 @@ import pytest
 from bench.closed_loop import format_breakdown, time_breakdown
 from log.reader import open_log
 from log.schemas import TOPICS
-from perception.node.channel import NodeConfig
 from scene.rotation import tilt
+from sitl.flightspec import FlightSpec
 from sitl.gap8 import NodeProcess
 from sitl.scenario import SubjectSetup, load_scenario
 from sitl.world import World
@@ -37,9 +37,7 @@ def fly(tmp_path: Path, node, name="flight", duration=FOLLOW_S, model="stateful"
     if link is not None:
         scenario = replace(scenario, link=replace(scenario.link, **link))
     out = tmp_path / f"{name}.mcap"
-    world = World(scenario, out, perception=NodeConfig(model=model, seed=seed), node=node)
-    if kill_at is not None:
-        world.kill_node_at(kill_at)
+    world = World(FlightSpec(scenario, model, kill_node_at_s=kill_at), out, node=node)
     return world, world.run(), out
 
 
@@ -152,7 +150,7 @@ def test_a_flight_that_crashes_early_still_runs_to_its_end(tmp_path, node):
     scenario = replace(load_scenario("stand"), duration_s=60.0,
                        subject=SubjectSetup(id=1, keyframes=keyframes))
     out = tmp_path / "crash.mcap"
-    world = World(scenario, out, perception=NodeConfig(model="stateful", seed=1), node=node)
+    world = World(FlightSpec(scenario, "stateful"), out, node=node)
     summary = world.run()
     assert summary.crashed and summary.duration_s == pytest.approx(60.0)
     crash = [t for t, m in ((t, m) for _, t, m in open_log(out).messages("/events"))

@@ -8,6 +8,7 @@ import pytest
 from flight.follow import FollowConfig, PredictedPose, plausible
 from link.dialect import statefly as mavlink
 from log.reader import open_log
+from sitl.flightspec import FlightSpec
 from sitl.oracle import OracleGap8
 from sitl.scenario import load_scenario
 from sitl.world import World
@@ -48,7 +49,7 @@ class _GarbleEveryFifth(OracleGap8):
 def test_a_flight_fed_crc_valid_garbage_holds_and_counts_it(tmp_path):
     scenario = replace(load_scenario("stand"), duration_s=16.0)
     out = tmp_path / "garbage.mcap"
-    world = World(scenario, out)
+    world = World(FlightSpec(scenario), out)
     world.oracle = _GarbleEveryFifth(world.gap8)
     summary = world.run()
     assert not summary.crashed

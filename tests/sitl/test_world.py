@@ -14,6 +14,7 @@ from flight.commander import Phase
 from log.reader import open_log
 from log.schemas import MISSION_PHASES, TOPICS
 from sitl.config import ConfigError
+from sitl.flightspec import FlightSpec
 from sitl.scenario import builtin_scenarios, load_scenario, parse_scenario
 from sitl.world import World
 
@@ -31,7 +32,7 @@ def fly(name: str, tmp_path: Path, seed: int | None = None, duration: float | No
     if seed is not None:
         scenario = replace(scenario, seed=seed)
     out = tmp_path / f"{name}-{scenario.seed}.mcap"
-    summary = World(scenario, out, **kwargs).run(duration)
+    summary = World(FlightSpec(scenario, **kwargs), out).run(duration)
     return summary, out
 
 
@@ -95,7 +96,7 @@ def test_hitting_the_ceiling_is_a_crash_phase_for_good(tmp_path):
     scenario = replace(scenario, room=replace(scenario.room, height_m=1.0),
                        mission=replace(scenario.mission, takeoff_height_m=1.5))
     out = tmp_path / "ceiling.mcap"
-    summary = World(scenario, out).run(5.0)
+    summary = World(FlightSpec(scenario), out).run(5.0)
     assert summary.crashed
     log = open_log(out)
     phases = [m for _, _, m in log.messages("/mission/phase")]
@@ -111,8 +112,8 @@ def test_a_world_without_a_log_scores_and_keeps_nothing(tmp_path):
     # The commander's events, the poses and the link bytes leave the STM32 at the tick they
     # come, not in a log task: a world without a log scores the same predictions.
     scenario = replace(load_scenario("kneel"), duration_s=6.0)
-    logged = World(scenario, tmp_path / "logged.mcap").run()
-    world = World(scenario)
+    logged = World(FlightSpec(scenario), tmp_path / "logged.mcap").run()
+    world = World(FlightSpec(scenario))
     assert not any(task.name.endswith(" log") for task in world.clock.tasks)
     unlogged = world.run()
     assert unlogged.mae is not None and unlogged.mae == logged.mae
