@@ -26,6 +26,7 @@ from tools.flightlog_cli import FIGURE_PX
 def real_flight(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """3 s of the kneel flight with the CNN output enabled at 1.5 s (following starts once
     the drone hovers, ~2 s); the oracle GAP8's predictions are the truth (float32)."""
+    from sitl.flightspec import FlightSpec
     from sitl.scenario import load_scenario
     from sitl.world import World
 
@@ -33,7 +34,7 @@ def real_flight(tmp_path_factory: pytest.TempPathFactory) -> Path:
     scenario = replace(scenario, duration_s=3.0,
                        mission=replace(scenario.mission, cnn_enable_s=1.5))
     path = tmp_path_factory.mktemp("flight") / "kneel.mcap"
-    World(scenario, path).run()
+    World(FlightSpec(scenario), path).run()
     return path
 
 
