@@ -99,14 +99,12 @@ def _cut_window(text: str) -> tuple[float, float]:
     return start, end
 
 
-def _default_log_path(spec) -> Path:
+def _default_log_path(scenario, model: str) -> Path:
     """flights/STAMP_SCENARIO_MODEL_sSEED.mcap (the model as the log names it)."""
     from sitl.gap8 import model_label
 
     stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
-    scenario = spec.scenario
-    return (FLIGHTS_DIR
-            / f"{stamp}_{scenario.name}_{model_label(spec.model)}_s{scenario.seed}.mcap")
+    return FLIGHTS_DIR / f"{stamp}_{scenario.name}_{model_label(model)}_s{scenario.seed}.mcap"
 
 
 def _print_summary(summary) -> None:
@@ -116,7 +114,7 @@ def _print_summary(summary) -> None:
           f"{summary.realtime_factor:.1f}x real time")
     if summary.mae is not None:
         m = summary.mae
-        print(f"  prediction MAE: x {m['x']:.3f} m, y {m['y']:.3f} m, z {m['z']:.3f} m, "
+        print(f"  prediction MAE from the CNN enable: x {m['x']:.3f} m, y {m['y']:.3f} m, z {m['z']:.3f} m, "
               f"phi {m['phi']:.3f} rad")
     if summary.final_horizontal_error_m is not None:
         print(f"  final distance to the target: {summary.final_horizontal_error_m:.3f} m "
@@ -143,10 +141,11 @@ class RunOptions:
 def cmd_run(args: argparse.Namespace) -> int:
     from sitl.flightspec import flight_spec, start_node
 
-    spec = flight_spec(_link_faults(args, _scenario(args)), args.model, int8=args.int8,
-                       kill_node_at_s=args.kill_node_at)
-    options = RunOptions(out=Path(args.out) if args.out else _default_log_path(spec),
+    scenario = _link_faults(args, _scenario(args))
+    options = RunOptions(out=Path(args.out) if args.out else _default_log_path(scenario,
+                                                                              args.model),
                          force=args.force, realtime=args.realtime, json=args.json)
+    spec = flight_spec(scenario, args.model, int8=args.int8, kill_node_at_s=args.kill_node_at)
     # Ctrl-C and SIGTERM, from here to the end, only ask the flight to stop: it ends after
     # the tick in progress and the log is closed whole and kept, however many arrive.
     received: list[int] = []

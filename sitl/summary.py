@@ -53,12 +53,24 @@ class PredictionErrors:
     (:func:`scene.scoring.score_predictions`): each valid one against the truth of the frame
     it was predicted from, matched by capture time (ns); a prediction of a frame no longer
     kept, or with a non-finite value, is not scored. A frame's truth is kept
-    :data:`CAPTURE_KEPT_NS`, so nothing piles up over a long flight but the matched pairs."""
+    :data:`CAPTURE_KEPT_NS`, so nothing piles up over a long flight but the matched pairs.
 
-    def __init__(self) -> None:
+    The window is the paper's and ``flightlog mae``'s default (``experiment``): frames
+    captured from the moment the CNN output was enabled (:meth:`enabled`; the world calls
+    it when the mission enters its follow phase), else from ``planned_enable_ns``."""
+
+    def __init__(self, planned_enable_ns: int | None = None) -> None:
         self._truth_at_capture: dict[int, BasePose] = {}
+        self._capture_ns: list[int] = []
         self._predicted: list[BasePose] = []
         self._truth: list[BasePose] = []
+        self._enable_ns = planned_enable_ns
+        self._enabled = False
+
+    def enabled(self, t_ns: int) -> None:
+        """The CNN output was enabled at ``t_ns`` (the first time counts)."""
+        if not self._enabled:
+            self._enabled, self._enable_ns = True, t_ns
 
     def captured(self, t_ns: int, truth: BasePose) -> None:
         """A frame captured at ``t_ns`` with the subject truly at ``truth`` (base)."""
@@ -72,12 +84,19 @@ class PredictionErrors:
         """A valid prediction for the frame captured at ``capture_ns``."""
         truth = self._truth_at_capture.get(capture_ns)
         if truth is not None and all(map(math.isfinite, (x, y, z, phi))):
+            self._capture_ns.append(capture_ns)
             self._predicted.append((x, y, z, phi))
             self._truth.append(truth)
 
     def mae(self) -> dict[str, float] | None:
-        """Mean absolute error per axis (x, y, z in m, phi in rad), None before any match."""
-        return scoring.mae(scoring.pose_errors(np.array(self._predicted), np.array(self._truth)))
+        """Mean absolute error per axis (x, y, z in m, phi in rad) over the window (class
+        docstring), None without a match in it."""
+        start = -1 if self._enable_ns is None else self._enable_ns
+        keep = np.array(self._capture_ns, dtype=np.int64) >= start
+        if not keep.any():
+            return None
+        return scoring.mae(scoring.pose_errors(np.array(self._predicted)[keep],
+                                               np.array(self._truth)[keep]))
 
 
 def link_errors(*endpoints: Endpoint) -> int:

@@ -133,7 +133,7 @@ class World:
         self._motors_cut = False
         self._node_failure_logged = False
         self._phases = MissionPhases()
-        self._errors = PredictionErrors()
+        self._errors = PredictionErrors(round(scenario.mission.cnn_enable_s * 1e9))
         self._frame_seq = 0
         self._truth: DroneTruth | None = None
         self._head_t_ns = -1  # the tick that _head_pose describes
@@ -149,14 +149,14 @@ class World:
             # Last, so a world that failed to build leaves the node idle: it loads its
             # model while the world finishes; the answer is read at run().
             self._node.reset(self._perception)
-        self._add_tasks()
-        if spec.kill_node_at_s is not None:
-            self._kill_node_at(spec.kill_node_at_s)
+        self._add_tasks(spec.kill_node_at_s)
 
     # -- schedule ---------------------------------------------------------------------------
 
-    def _add_tasks(self) -> None:
-        """The task table of the module docstring."""
+    def _add_tasks(self, kill_node_at_s: float | None) -> None:
+        """The task table of the module docstring, and the node fault if the spec has one:
+        SIGKILL the perception node at simulated ``kill_node_at_s`` (the flight side must
+        see a link loss and its failsafe act)."""
         s = self.scenario
         add = self.clock.add_task
         step = self.clock.step_ns
@@ -182,6 +182,16 @@ class World:
             add("scene log", period_ns(s.log.scene_rate_hz), self._log_scene, first_ns=step)
             if self.stm32 is not None:
                 add("link log", period_ns(LINK_LOG_HZ), self._log_link)
+        if kill_node_at_s is not None:
+            if self._perception is None:
+                raise ValueError("no perception node in this flight")
+            kill_ns = step * max(1, round(kill_node_at_s * 1e9 / step))
+
+            def kill(now_ns: int) -> None:
+                if now_ns == kill_ns:
+                    self._node.kill()
+                    self._event(now_ns, schemas.LogLevel.WARNING, "fault: perception node killed")
+            add("kill node", NEVER_AGAIN_NS, kill, first_ns=kill_ns)
 
     @property
     def model_name(self) -> str:
@@ -383,7 +393,10 @@ class World:
     def _enter_phase(self, t_ns: int, phase: str, detail: str, source: str) -> None:
         """The mission is in ``phase`` from ``t_ns`` on: logged once per change on
         /mission/phase, at the current tick."""
-        if self._phases.enter(phase) and self.log is not None:
+        changed = self._phases.enter(phase)
+        if changed and phase == "follow":
+            self._errors.enabled(t_ns)
+        if changed and self.log is not None:
             self.log.phase(self.clock.now_ns, MissionPhase(t_ns, phase, detail, source))
 
     def _event(self, t_ns: int, level: schemas.LogLevel, message: str) -> None:
@@ -397,19 +410,6 @@ class World:
         itself; closing twice is harmless."""
         if self.log is not None:
             self.log.close()
-
-    def _kill_node_at(self, t_s: float) -> None:
-        """Fault injection: SIGKILL the perception node at simulated ``t_s`` (the flight
-        side must see a link loss and its failsafe act)."""
-        if self._perception is None:
-            raise ValueError("no perception node in this flight")
-        t_ns = self.clock.step_ns * max(1, round(t_s * 1e9 / self.clock.step_ns))
-
-        def kill(now_ns: int) -> None:
-            if now_ns == t_ns:
-                self._node.kill()
-                self._event(now_ns, schemas.LogLevel.WARNING, "fault: perception node killed")
-        self.clock.add_task("kill node", NEVER_AGAIN_NS, kill, first_ns=t_ns)
 
     def run(self, duration_s: float | None = None, realtime: bool = False,
             progress: bool = False, stop: Callable[[], bool] | None = None) -> FlightSummary:

@@ -101,7 +101,8 @@ def _fmt(value: float | None, spec: str) -> str:
 
 def format_report(report: CampaignReport) -> str:
     """The final table: counts, wall time and real-time factors, then per (scenario,
-    model) the mean prediction MAE and final distance to the target."""
+    model) the mean prediction MAE from the CNN enable (each flight's summary, the window
+    ``flightlog mae`` and ``compare`` score by default) and final distance to the target."""
     n = report.workers
     workers = f"{n} worker{'s' * (n != 1)}" if n else "one actor per cluster CPU"
     lines = [
@@ -112,6 +113,7 @@ def format_report(report: CampaignReport) -> str:
         f"{_fmt(report.aggregate_realtime_factor, '.1f')} all workers together, "
         f"{_fmt(report.mean_realtime_factor, '.1f')} per flight (mean)" if report.ran else
         "  nothing left to fly: every flight was done before",
+        "  prediction MAE from the CNN enable (flightlog mae's window), mean over flights:",
         f"  {'scenario':9}{'model':12}{'flights':>8}{'MAE x':>8}{'y':>7}{'z':>7}"
         f"{'phi':>7}{'final dist':>11}",
         f"  {'':29}{'[m]':>8}{'[m]':>7}{'[m]':>7}{'[rad]':>7}{'[m]':>11}",

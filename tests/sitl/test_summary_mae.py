@@ -1,9 +1,9 @@
 """The MAE ``sitl run`` prints is the MAE ``flightlog mae`` reads from the same flight's
 log: one metric (``scene.scoring``), whichever side computes it.
 
-The world scores every prediction the STM32 receives, from take-off (the node runs before
-the CNN output is enabled), so its summary is the log's ``whole`` window, not the
-``experiment`` window that ``flightlog mae`` defaults to (the paper's: from the enable)."""
+The world scores the predictions the STM32 receives from the CNN enable on, the
+``experiment`` window that ``flightlog mae`` defaults to (the paper's), not the ``whole``
+flight (the node runs from take-off)."""
 
 from __future__ import annotations
 
@@ -37,12 +37,14 @@ def _flightlog_mae(capsys: pytest.CaptureFixture[str], log: Path, window: str) -
     return flight
 
 
-def test_the_printed_mae_is_flightlog_mae_of_the_whole_window(kneel_flight, capsys) -> None:
+def test_the_printed_mae_is_flightlog_mae_of_the_default_window(kneel_flight, capsys) -> None:
     summary, log = kneel_flight
+    experiment = _flightlog_mae(capsys, log, "experiment")
+    assert summary["mae"] is not None and experiment["n"] > 100
+    assert experiment["unmatched"] == 0 and experiment["invalid"] == 0
+    assert experiment["mae"] == pytest.approx(summary["mae"], rel=1e-12, abs=1e-15)
     whole = _flightlog_mae(capsys, log, "whole")
-    assert summary["mae"] is not None and whole["n"] > 300
-    assert whole["unmatched"] == 0 and whole["invalid"] == 0
-    assert whole["mae"] == pytest.approx(summary["mae"], rel=1e-12, abs=1e-15)
+    assert whole["mae"] != pytest.approx(summary["mae"], rel=1e-6)
 
 
 def test_the_experiment_window_scores_fewer_frames(kneel_flight, capsys) -> None:
