@@ -29,19 +29,10 @@ Calibration: ``CALIBRATION_SAMPLES`` training-split samples drawn with
 flight), in index order, batches of ``CALIBRATION_BATCH``. With a fixed thread count the
 int8 file is a function of the float model, the dataset and the seed.
 
-File format (``model_int8.pt``): a ``torch.save`` of ``{"format": INT8_FORMAT, "model": name,
-"state_size": s, "engine": QUANT_ENGINE, "state_dict": ...}`` (int8 weights as quantised
-tensors), loadable with ``torch.load(weights_only=True)``; :func:`load_int8` rebuilds the
-module and loads it. The manifest (``manifest_int8.json``) records the command, the float
-model's sha256, the calibration, float and int8 metrics on the test split, and the file's
-sha256.
-
-The quantised modules come from ``torch.ao.quantization`` eager mode, on the ``onednn``
-engine's int8 kernels. torch 2.13 marks that namespace, and quantised tensors themselves,
-deprecated in favour of torchao, whose static int8 path for convolutions runs through
-``torch.compile`` (a C++ toolchain and tens of seconds of compilation at start-up); until
-the pinned torch drops them they are the fastest batch-1 int8 path here, and their warnings
-are silenced where we call them (:func:`quiet_deprecation`).
+The int8 module structure, its engine and the ``model_int8.pt`` file format are the node's
+(`perception.node.int8`, which also says why eager-mode ``torch.ao.quantization`` is used).
+The manifest (``manifest_int8.json``) records the command, the float model's sha256, the
+calibration, float and int8 metrics on the test split, and the file's sha256.
 """
 
 from __future__ import annotations
