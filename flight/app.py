@@ -44,7 +44,6 @@ from link.dialect import statefly as mavlink
 from link.endpoint import Endpoint
 
 # One period for the estimator's prediction, the commander and the link (flight.rates).
-assert rates.ESTIMATOR_HZ == rates.COMMANDER_HZ
 SLOW_PERIOD_NS = rates.period_ns(rates.COMMANDER_HZ)
 CONTROL_PERIOD_NS = rates.period_ns(rates.ATTITUDE_HZ)  # attitude and rate loops, mixer
 

@@ -14,8 +14,9 @@ from __future__ import annotations
 MAIN_LOOP_HZ = 1000      # stabilizer task: IMU read, the tick (RATE_MAIN_LOOP)
 ATTITUDE_HZ = 500        # attitude and rate PID, power distribution (ATTITUDE_RATE)
 POSITION_HZ = 100        # position and velocity PID (POSITION_RATE)
-ESTIMATOR_HZ = 100       # EKF prediction (the firmware's kalman task predicts at 100 Hz)
-COMMANDER_HZ = 100       # commander, follow, link frames in and STATEFLY_STATE out
+# Commander, follow, link frames in and STATEFLY_STATE out, and the EKF's prediction (the
+# firmware's kalman task predicts at 100 Hz): one slot in the app's schedule.
+COMMANDER_HZ = 100
 
 NS_PER_S = 1_000_000_000
 
